@@ -1,0 +1,34 @@
+# PhenoMVS: `make run` and `make test` do all set-up on a fresh machine.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: setup run test test-fast bench clean
+
+$(STAMP): pyproject.toml constraints.txt scripts/system-deps.sh
+	scripts/system-deps.sh
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q -c constraints.txt -e '.[test]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+## The main job: a digital-twin plant, measured, against its true traits.
+run: setup
+	$(VENV)/bin/phenomvs demo
+
+## All tests (slow end-to-end ones included).
+test: setup
+	$(PY) -m pytest
+
+## Everything but the slow tests.
+test-fast: setup
+	$(PY) -m pytest -m 'not slow'
+
+## Time, memory and accuracy; writes bench/results/*.json and prints tables for docs/benchmarks.md.
+bench: setup
+	$(PY) bench/run_bench.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache build *.egg-info shared/*.egg-info
