@@ -1,0 +1,118 @@
+"""Cleaning and thinning of point clouds: non-finite points, outliers, downsampling."""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+
+from phenomvs.cloud.pointcloud import PointCloud
+
+
+def drop_non_finite(cloud: PointCloud) -> tuple[PointCloud, int]:
+    """The cloud without points having a NaN or infinite coordinate, and how many went."""
+    finite = cloud.finite_mask()
+    dropped = int(len(cloud) - finite.sum())
+    return (cloud if dropped == 0 else cloud.select(finite)), dropped
+
+
+def voxel_downsample_indices(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """Indices of one representative point per occupied voxel.
+
+    The representative is the point nearest its voxel's centroid, so that
+    the result is a subset of the input and per-point fields carry over.
+
+    Parameters
+    ----------
+    points : (N, 3) float, metres
+    voxel_size : edge of the cubic voxel, metres (> 0)
+
+    Returns
+    -------
+    (M,) int64 indices into ``points``, M <= N, sorted.
+    """
+    if voxel_size <= 0:
+        raise ValueError("voxel_size must be positive")
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64)
+    voxel_of_point, counts = _voxel_ids(points, voxel_size)
+    centroids = np.column_stack(
+        [np.bincount(voxel_of_point, weights=points[:, axis], minlength=len(counts)) for axis in range(3)]
+    ) / counts[:, None]
+    distance = np.linalg.norm(points - centroids[voxel_of_point], axis=1)
+    # Sort by (voxel, distance) and keep the first point of each voxel.
+    order = np.lexsort((distance, voxel_of_point))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = voxel_of_point[order[1:]] != voxel_of_point[order[:-1]]
+    return np.sort(order[first])
+
+
+def voxel_keys(points: np.ndarray, voxel_size: float, origin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Integer voxel coordinates (N, 3) of each point and the grid's shape (3,).
+
+    ``origin`` defaults to the points' minimum corner, so keys start at 0.
+    """
+    origin = points.min(axis=0) if origin is None else np.asarray(origin, dtype=np.float64)
+    keys = np.floor((points - origin) / voxel_size).astype(np.int64)
+    return keys, keys.max(axis=0) + 1
+
+
+def _voxel_ids(points: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarray]:
+    """Dense voxel id (N,) of each point, 0..M-1, and the point count (M,) of each voxel."""
+    keys, shape = voxel_keys(points, voxel_size)
+    linear = np.ravel_multi_index(keys.T, shape)  # one int64 per point: far faster to sort than rows
+    _, voxel_of_point, counts = np.unique(linear, return_inverse=True, return_counts=True)
+    return voxel_of_point.reshape(-1), counts
+
+
+def voxel_downsample(cloud: PointCloud, voxel_size: float) -> PointCloud:
+    """One point per voxel of ``voxel_size`` metres (a subset of the input)."""
+    return cloud.select(voxel_downsample_indices(cloud.points, voxel_size))
+
+
+def octree_downsample(cloud: PointCloud, depth: int) -> PointCloud:
+    """One point per leaf of an octree of ``depth`` levels over the cloud's bounding cube.
+
+    The paper's octree downsampling: the voxel edge is the longest side of
+    the bounding box divided by ``2 ** depth``.
+    """
+    if not 1 <= depth <= 21:
+        raise ValueError("octree depth must be between 1 and 21")
+    extent = float(np.ptp(cloud.points, axis=0).max()) if len(cloud) else 0.0
+    if extent == 0.0:
+        return cloud
+    return voxel_downsample(cloud, extent / 2**depth)
+
+
+def statistical_outlier_mask(points: np.ndarray, k: int = 16, std_ratio: float = 3.0) -> np.ndarray:
+    """Inlier mask (N,) of the statistical outlier filter.
+
+    A point is an outlier when its mean distance to its ``k`` nearest
+    neighbours exceeds the mean of that statistic over the cloud by more than
+    ``std_ratio`` standard deviations.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) <= k:
+        return np.ones(len(points), dtype=bool)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    _, kept = pcd.remove_statistical_outlier(nb_neighbors=k, std_ratio=std_ratio)
+    mask = np.zeros(len(points), dtype=bool)
+    mask[np.asarray(kept, dtype=np.int64)] = True
+    return mask
+
+
+def remove_statistical_outliers(cloud: PointCloud, k: int = 16, std_ratio: float = 3.0) -> PointCloud:
+    """The cloud without statistical outliers (see :func:`statistical_outlier_mask`)."""
+    return cloud.select(statistical_outlier_mask(cloud.points, k, std_ratio))
+
+
+def median_spacing(points: np.ndarray, sample: int = 20_000, seed: int = 0) -> float:
+    """Median distance (m) from a point to its nearest neighbour, on a random sample."""
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) < 2:
+        return 0.0
+    rng = np.random.default_rng(seed)
+    probe = points if len(points) <= sample else points[rng.choice(len(points), sample, replace=False)]
+    distance, _ = cKDTree(points).query(probe, k=2)
+    return float(np.median(distance[:, 1]))

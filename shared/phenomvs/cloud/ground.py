@@ -1,0 +1,364 @@
+"""The ground plane (soil, pot rim, substrate slab or table) and the gravity frame.
+
+A multi-view-stereo cloud comes in an arbitrary pose. The ground is the one
+plane that the plant stands on: a large, *connected* flat patch (a plane that
+merely cuts through many leaves is not connected), with nothing of the scene
+below it except what stands under its own footprint (pot walls, slab sides,
+table legs), and the plant's stem rising from its interior on the upper side.
+:func:`find_ground` scores every plane that RANSAC peels off the cloud by
+those three facts; :func:`ground_alignment` then gives the rigid transform
+that puts the ground at ``z = 0`` with ``z`` up.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from phenomvs.cloud.filters import median_spacing, voxel_downsample_indices
+
+
+@dataclass(frozen=True)
+class GroundPlane:
+    """A plane ``normal . x + offset = 0`` with ``normal`` pointing up, into the plant's side.
+
+    ``inlier_rms`` is the RMS distance (m) of its supporting points,
+    ``footprint_area`` the area (m²) of the largest connected flat patch
+    that supports it, and ``footprint_centre`` (3,) that patch's centroid.
+    """
+
+    normal: np.ndarray
+    offset: float
+    inlier_rms: float
+    footprint_area: float
+    footprint_centre: np.ndarray
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """Height (N,) of each point above the plane, metres."""
+        return np.asarray(points, dtype=np.float64) @ self.normal + self.offset
+
+    def as_dict(self) -> dict:
+        return {"normal": [round(float(v), 6) for v in self.normal], "offset": round(float(self.offset), 6)}
+
+
+@dataclass(frozen=True)
+class GroundOptions:
+    """Settings of :func:`find_ground`; the defaults suit plants of 2 cm to 2 m.
+
+    ``work_points`` bounds the size of the downsampled copy searched;
+    ``max_planes`` is how many planes RANSAC peels off; ``threshold`` is
+    the RANSAC inlier distance (m), ``None`` to derive it from the point
+    spacing; ``max_tilt_deg`` is how far the ground may lean from a given
+    ``up``; ``min_area`` (m²) is the least area of a ground patch: smaller
+    flat patches are leaves (a seedling's cotyledon is a flat patch with the
+    plant to one side of it), even in a seedling tray.
+    """
+
+    work_points: int = 60_000
+    max_planes: int = 6
+    ransac_iterations: int = 600
+    threshold: float | None = None
+    min_patch_fraction: float = 0.01
+    min_area: float = 1e-3
+    max_below_fraction: float = 0.05
+    max_tilt_deg: float = 20.0
+    seed: int = 0
+
+
+# ------------------------------------------------------------------ RANSAC
+
+
+def fit_plane_ransac(
+    points: np.ndarray, threshold: float, iterations: int = 600, rng: np.random.Generator | None = None
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """The plane with most points within ``threshold`` metres, refined by least squares.
+
+    Returns ``(normal (3,), offset, inlier mask (N,))``; the normal's sign is
+    arbitrary. Candidate planes are scored in vectorised batches.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) < 3:
+        raise ValueError("a plane needs at least three points")
+    rng = rng or np.random.default_rng(0)
+    best_count, best_plane = -1, None
+    batch = 128
+    for start in range(0, iterations, batch):
+        size = min(batch, iterations - start)
+        triplets = points[rng.integers(0, len(points), size=(size, 3))]
+        normals = np.cross(triplets[:, 1] - triplets[:, 0], triplets[:, 2] - triplets[:, 0])
+        length = np.linalg.norm(normals, axis=1)
+        valid = length > 1e-12
+        if not valid.any():
+            continue
+        normals = normals[valid] / length[valid, None]
+        offsets = -np.einsum("ij,ij->i", normals, triplets[valid, 0])
+        counts = (np.abs(points @ normals.T + offsets) < threshold).sum(axis=0)
+        best = int(np.argmax(counts))
+        if counts[best] > best_count:
+            best_count, best_plane = int(counts[best]), (normals[best], offsets[best])
+    if best_plane is None:
+        raise ValueError("all sampled point triplets were collinear")
+    normal, offset = best_plane
+    inliers = np.abs(points @ normal + offset) < threshold
+    normal, offset = fit_plane_lstsq(points[inliers])
+    return normal, offset, np.abs(points @ normal + offset) < threshold
+
+
+def fit_plane_lstsq(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares plane (total least squares) through (N >= 3, 3) points."""
+    centroid = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - centroid, full_matrices=False)
+    normal = vt[-1]
+    return normal, float(-normal @ centroid)
+
+
+# --------------------------------------------------------------- footprint
+
+
+@dataclass(frozen=True)
+class _Footprint:
+    """The largest connected patch of a plane's inliers, rasterised in the plane."""
+
+    basis: np.ndarray  # (2, 3): in-plane axes u, v
+    origin: np.ndarray  # (2,) grid corner in (u, v)
+    cell: float
+    mask: np.ndarray  # (H, W) bool
+    patch: np.ndarray  # (N,) bool over the plane's inliers: points on the patch
+
+    @property
+    def area(self) -> float:
+        return float(self.mask.sum()) * self.cell**2
+
+    def contains(self, points: np.ndarray, grow_cells: int = 0) -> np.ndarray:
+        """Mask (N,) of points whose projection falls on the patch, grown (or shrunk if < 0)."""
+        mask = self.mask
+        if grow_cells > 0:
+            mask = ndimage.binary_dilation(mask, iterations=grow_cells)
+        elif grow_cells < 0:
+            mask = ndimage.binary_erosion(mask, iterations=-grow_cells)
+        ij = np.floor((points @ self.basis.T - self.origin) / self.cell).astype(np.int64)
+        inside = (ij >= 0).all(axis=1) & (ij[:, 0] < mask.shape[0]) & (ij[:, 1] < mask.shape[1])
+        hit = np.zeros(len(points), dtype=bool)
+        hit[inside] = mask[ij[inside, 0], ij[inside, 1]]
+        return hit
+
+
+def _plane_basis(normal: np.ndarray) -> np.ndarray:
+    helper = np.eye(3)[int(np.argmin(np.abs(normal)))]
+    u = np.cross(normal, helper)
+    u /= np.linalg.norm(u)
+    return np.stack([u, np.cross(normal, u)])
+
+
+def _largest_patch(inlier_points: np.ndarray, normal: np.ndarray, cell: float) -> _Footprint:
+    basis = _plane_basis(normal)
+    uv = inlier_points @ basis.T
+    origin = uv.min(axis=0) - cell
+    ij = np.floor((uv - origin) / cell).astype(np.int64)
+    shape = ij.max(axis=0) + 2
+    grid = np.zeros(shape, dtype=bool)
+    grid[ij[:, 0], ij[:, 1]] = True
+    # Close one-cell gaps (uneven density) before looking for connected patches.
+    closed = ndimage.binary_closing(grid, structure=np.ones((3, 3)), iterations=1) | grid
+    labels, count = ndimage.label(closed, structure=np.ones((3, 3)))
+    point_labels = labels[ij[:, 0], ij[:, 1]]
+    sizes = np.bincount(point_labels, minlength=count + 1)
+    sizes[0] = 0
+    best = int(np.argmax(sizes))
+    # The patch's holes (where a pot stands on a table, or the stem on the soil) belong to it.
+    return _Footprint(basis, origin, cell, ndimage.binary_fill_holes(labels == best), point_labels == best)
+
+
+# ------------------------------------------------------------------ search
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    normal: np.ndarray
+    offset: float
+    footprint: _Footprint
+    patch_points: np.ndarray
+
+
+def find_ground(
+    points: np.ndarray,
+    up: np.ndarray | None = None,
+    plant: np.ndarray | None = None,
+    options: GroundOptions = GroundOptions(),
+) -> GroundPlane | None:
+    """Find the plane the plant stands on, or ``None`` when the cloud shows none.
+
+    Parameters
+    ----------
+    points : (N, 3) float, metres, any pose
+    up : (3,) optional; when given, only planes within ``max_tilt_deg`` of it
+        are considered and the normal points along it
+    plant : (N,) bool, optional; points known to be plant (user labels): the
+        ground is sought among the others and the plant must lie above it
+    """
+    points = np.asarray(points, dtype=np.float64)
+    rng = np.random.default_rng(options.seed)
+    work, work_plant = _working_set(points, plant, options)
+    search = work if work_plant is None else work[~work_plant]
+    if len(search) < 50:
+        return None
+    spacing = max(median_spacing(work, sample=5_000), 1e-5)
+    threshold = options.threshold or float(np.clip(2.0 * spacing, 5e-4, 0.01))
+    cell = float(np.clip(3.0 * spacing, 1e-3, 0.03))
+
+    extent = float(np.ptp(work, axis=0).max())
+    scale = _Scale(threshold, cell, near=min(0.05, 0.25 * extent), margin=max(2 * cell, min(0.01, 0.05 * extent)))
+
+    best, best_score = None, 0.0
+    for candidate in _peel_planes(search, threshold, cell, options, rng):
+        if len(candidate.patch_points) < options.min_patch_fraction * len(search):
+            continue
+        if candidate.footprint.area < options.min_area:
+            continue
+        normal = _orient(candidate, work, work_plant, up, scale)
+        if normal is None:
+            continue
+        if up is not None and _angle_deg(normal, up) > options.max_tilt_deg:
+            continue
+        offset = candidate.offset if normal @ candidate.normal > 0 else -candidate.offset
+        height = work @ normal + offset
+        off_plane = np.abs(height) > 3 * threshold
+        below_outside = (height < -3 * threshold) & ~candidate.footprint.contains(work, grow_cells=_cells(scale.margin, cell))
+        below_fraction = below_outside.sum() / max(off_plane.sum(), 1)
+        if below_fraction > options.max_below_fraction:
+            continue  # scene below the plane beside its footprint: a leaf, a wall, not the ground
+        score = candidate.footprint.area * (1.0 - below_fraction / options.max_below_fraction)
+        if score > best_score:
+            patch = candidate.patch_points
+            rms = float(np.sqrt(np.mean((patch @ normal + offset) ** 2)))
+            best_score = score
+            best = GroundPlane(normal, float(offset), rms, candidate.footprint.area, patch.mean(axis=0))
+    return best
+
+
+@dataclass(frozen=True)
+class _Scale:
+    """Distances (m) the tests use, set from the point spacing and the scene's size."""
+
+    threshold: float  # RANSAC inlier distance
+    cell: float  # raster cell of a plane's footprint
+    near: float  # "just above the ground": how high the stem base is looked for
+    margin: float  # how far beyond its footprint a ground's support may reach (pot wall, rim)
+
+
+def _working_set(points, plant, options):
+    """A voxel-thinned copy of at most ``work_points`` points (with their plant flags)."""
+    index = np.arange(len(points))
+    if len(points) > options.work_points:
+        extent = float(np.ptp(points, axis=0).max())
+        voxel = extent / 400.0
+        index = voxel_downsample_indices(points, voxel)
+        while len(index) > options.work_points:
+            voxel *= 1.4
+            index = voxel_downsample_indices(points, voxel)
+    return points[index], None if plant is None else np.asarray(plant)[index]
+
+
+def _peel_planes(points, threshold, cell, options, rng):
+    """Yield up to ``max_planes`` planes, each found by RANSAC on what the previous left."""
+    remaining = points
+    for _ in range(options.max_planes):
+        if len(remaining) < 50:
+            return
+        normal, offset, inliers = fit_plane_ransac(remaining, threshold, options.ransac_iterations, rng)
+        if inliers.sum() < 3:
+            return
+        footprint = _largest_patch(remaining[inliers], normal, cell)
+        patch_points = remaining[inliers][footprint.patch]
+        if len(patch_points) >= 3:
+            normal, offset = fit_plane_lstsq(patch_points)
+        yield _Candidate(normal, offset, footprint, patch_points)
+        remaining = remaining[~inliers]
+
+
+def _orient(candidate, points, plant, up, scale: _Scale) -> np.ndarray | None:
+    """The candidate's normal, signed to point into the plant's side, or ``None`` if it is no ground.
+
+    The user's ``up`` or plant labels decide when given. Otherwise the
+    stem must be seen rising from the patch's interior: just above soil, a
+    slab or a table something stands, while just under them nothing can be
+    seen. A leaf has no such asymmetry, so it is rejected here.
+    """
+    normal = candidate.normal
+    height = points @ normal + candidate.offset
+    if up is not None:
+        return normal if normal @ up > 0 else -normal
+    if plant is not None:
+        if not plant.any():
+            return None
+        return normal if np.median(height[plant]) > 0 else -normal
+
+    interior = candidate.footprint.contains(points, grow_cells=-1)
+    near = (np.abs(height) > 2 * scale.threshold) & (np.abs(height) < scale.near) & interior
+    above, below = int((near & (height > 0)).sum()), int((near & (height < 0)).sum())
+    if max(above, below) < 10 or min(above, below) > 0.2 * max(above, below):
+        return None
+    return normal if above > below else -normal
+
+
+def excess_green(colors: np.ndarray) -> np.ndarray:
+    """Excess-green index ``2g - r - b`` (N,) of chromatic coordinates, in [-1, 2].
+
+    Computed on chromaticity (each channel over the sum) so that shading
+    does not change it; black points get 0.
+    """
+    colors = np.asarray(colors, dtype=np.float32)
+    total = colors.sum(axis=1, keepdims=True)
+    chroma = np.divide(colors, total, out=np.zeros_like(colors), where=total > 1e-6)
+    return 2.0 * chroma[:, 1] - chroma[:, 0] - chroma[:, 2]
+
+
+# ---------------------------------------------------------------- alignment
+
+
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation (3, 3) taking unit vector ``a`` onto unit vector ``b``."""
+    a = np.asarray(a, dtype=np.float64) / np.linalg.norm(a)
+    b = np.asarray(b, dtype=np.float64) / np.linalg.norm(b)
+    axis = np.cross(a, b)
+    sin, cos = np.linalg.norm(axis), float(a @ b)
+    if sin < 1e-12:
+        if cos > 0:
+            return np.eye(3)
+        # Opposite vectors: half a turn about any axis perpendicular to a.
+        perpendicular = _plane_basis(a)[0]
+        return 2.0 * np.outer(perpendicular, perpendicular) - np.eye(3)
+    k = axis / sin
+    skew = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + sin * skew + (1 - cos) * skew @ skew
+
+
+def ground_alignment(ground: GroundPlane) -> np.ndarray:
+    """4x4 rigid transform into the gravity frame: ground at ``z = 0``, ``z`` up.
+
+    The ground patch's centre goes to ``x = y = 0``.
+    """
+    rotation = rotation_between(ground.normal, [0.0, 0.0, 1.0])
+    centre = rotation @ ground.footprint_centre
+    transform = np.eye(4)
+    transform[:3, :3] = rotation
+    transform[:3, 3] = [-centre[0], -centre[1], ground.offset]
+    return transform
+
+
+def up_alignment(up: np.ndarray) -> np.ndarray:
+    """4x4 rotation taking the direction ``up`` onto ``+z``."""
+    transform = np.eye(4)
+    transform[:3, :3] = rotation_between(up, [0.0, 0.0, 1.0])
+    return transform
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    cos = float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)))
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+def _cells(distance: float, cell: float) -> int:
+    return max(1, int(round(distance / cell)))

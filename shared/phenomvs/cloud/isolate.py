@@ -1,0 +1,162 @@
+"""Isolation of the plant from ground, pot, background and floating outliers.
+
+Works in the gravity frame (``z`` up, ground at ``z = 0`` when it was found).
+The plant is what stands above the ground and hangs together: points are
+binned into voxels, voxels joined into connected pieces (26-neighbourhood),
+the largest piece is the plant's core, and smaller pieces are kept only when
+they lie close to it (leaves cut off by a hole in the cloud) and are not
+ground furniture (a pot rim: low, hollow and ring-shaped around the stem;
+a non-green low piece when colours are known).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from phenomvs.cloud.filters import median_spacing, voxel_keys
+from phenomvs.cloud.ground import excess_green
+
+
+@dataclass(frozen=True)
+class IsolationOptions:
+    """Settings of :func:`isolate_plant` (metres).
+
+    ``clearance``: least height above the ground of a plant point (``None``:
+    from the ground's roughness and the point spacing); ``voxel_size``: the
+    connectivity voxel (``None``: from the point spacing); ``attach_distance``:
+    a detached piece this close to the core is plant; ``min_piece_fraction``:
+    smaller pieces (relative to the core) are noise; ``rim_height``: pieces
+    wholly below this may be pot or tray.
+    """
+
+    clearance: float | None = None
+    voxel_size: float | None = None
+    attach_distance: float = 0.05
+    min_piece_fraction: float = 0.002
+    rim_height: float = 0.04
+
+
+@dataclass
+class IsolationReport:
+    """What :func:`isolate_plant` kept and dropped, in points."""
+
+    kept: int = 0
+    below_clearance: int = 0
+    detached: int = 0
+    ground_furniture: int = 0
+    pieces: int = 0
+    voxel_size: float = 0.0
+    clearance: float = 0.0
+    notes: list[str] = field(default_factory=list)
+
+
+def isolate_plant(
+    points: np.ndarray,
+    colors: np.ndarray | None = None,
+    ground_found: bool = True,
+    ground_rms: float = 0.0,
+    options: IsolationOptions = IsolationOptions(),
+) -> tuple[np.ndarray, IsolationReport]:
+    """Mask (N,) of the plant's points in a gravity-aligned cloud, and a report.
+
+    Parameters
+    ----------
+    points : (N, 3) float, metres, gravity frame
+    colors : (N, 3) float in [0, 1], optional (a hint for pots, never required)
+    ground_found : whether ``z = 0`` is a measured ground plane
+    ground_rms : RMS distance (m) of the ground's supporting points
+    """
+    points = np.asarray(points, dtype=np.float64)
+    report = IsolationReport()
+    spacing = median_spacing(points, sample=10_000) if len(points) > 1 else 0.0
+
+    candidate = np.ones(len(points), dtype=bool)
+    if ground_found:
+        clearance = options.clearance
+        if clearance is None:
+            clearance = float(np.clip(3.0 * ground_rms + spacing, 1e-3, 0.01))
+        candidate = points[:, 2] > clearance
+        report.clearance = clearance
+        report.below_clearance = int((~candidate).sum())
+    index = np.flatnonzero(candidate)
+    mask = np.zeros(len(points), dtype=bool)
+    if len(index) == 0:
+        report.notes.append("no point stands above the ground")
+        return mask, report
+
+    voxel = options.voxel_size or float(np.clip(2.5 * spacing, 2e-3, 0.02))
+    report.voxel_size = voxel
+    piece_of_point, piece_sizes = _connected_pieces(points[index], voxel)
+    report.pieces = len(piece_sizes)
+
+    keep_piece = _pieces_to_keep(points[index], None if colors is None else colors[index],
+                                 piece_of_point, piece_sizes, voxel, ground_found, options, report)
+    kept = keep_piece[piece_of_point]
+    mask[index[kept]] = True
+    report.kept = int(mask.sum())
+    return mask, report
+
+
+def _connected_pieces(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """Connected piece id (N,) of each point (26-connected voxels) and the point count of each piece."""
+    keys, shape = voxel_keys(points, voxel)
+    # A dense grid is fastest while it fits; coarsen the voxel if it would not.
+    while np.prod(shape.astype(np.float64)) > 150e6:
+        voxel *= 1.5
+        keys, shape = voxel_keys(points, voxel)
+    grid = np.zeros(tuple(shape), dtype=bool)
+    grid[keys[:, 0], keys[:, 1], keys[:, 2]] = True
+    labels, count = ndimage.label(grid, structure=np.ones((3, 3, 3), dtype=bool))
+    piece = labels[keys[:, 0], keys[:, 1], keys[:, 2]] - 1
+    return piece, np.bincount(piece, minlength=count)
+
+
+def _pieces_to_keep(points, colors, piece_of_point, piece_sizes, voxel, ground_found, options, report):
+    n_pieces = len(piece_sizes)
+    furniture = np.zeros(n_pieces, dtype=bool)
+    if ground_found:
+        for piece in np.flatnonzero(piece_sizes >= 10):
+            members = piece_of_point == piece
+            if points[members, 2].max() < options.rim_height:
+                furniture[piece] = _is_ring(points[members]) or _is_not_green(colors, members)
+    sizes = np.where(furniture, 0, piece_sizes)
+    if sizes.max() == 0:  # everything looks like furniture: a tiny plant; trust size alone
+        furniture[:] = False
+        sizes = piece_sizes
+    core = int(np.argmax(sizes))
+    keep = np.zeros(n_pieces, dtype=bool)
+    keep[core] = True
+
+    core_tree = cKDTree(_thin(points[piece_of_point == core], voxel))
+    big_enough = (sizes >= max(10, options.min_piece_fraction * sizes[core])) & ~keep
+    for piece in np.flatnonzero(big_enough):
+        gap, _ = core_tree.query(_thin(points[piece_of_point == piece], voxel), k=1)
+        keep[piece] = gap.min() <= options.attach_distance
+    report.ground_furniture = int(piece_sizes[furniture].sum())
+    report.detached = int(piece_sizes[~keep & ~furniture].sum())
+    return keep
+
+
+def _thin(points: np.ndarray, voxel: float) -> np.ndarray:
+    """One point per voxel: enough to measure gaps between pieces."""
+    keys, _ = voxel_keys(points, voxel)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return points[first]
+
+
+def _is_ring(points: np.ndarray) -> bool:
+    """A hollow ring around the vertical axis through the origin (a pot rim)."""
+    radius = np.hypot(points[:, 0], points[:, 1])
+    angle = np.degrees(np.arctan2(points[:, 1], points[:, 0])) % 360.0
+    covered = np.unique((angle // 10).astype(int)).size * 10
+    return covered >= 270 and np.percentile(radius, 5) > 0.6 * np.percentile(radius, 95)
+
+
+def _is_not_green(colors: np.ndarray | None, members: np.ndarray) -> bool:
+    if colors is None:
+        return False
+    return float(np.median(excess_green(colors[members]))) < 0.0
