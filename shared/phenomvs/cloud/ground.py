@@ -295,7 +295,8 @@ def _orient(candidate, points, plant, up, scale: _Scale) -> np.ndarray | None:
             return None
         return normal if np.median(height[plant]) > 0 else -normal
 
-    interior = candidate.footprint.contains(points, grow_cells=-1)
+    # The patch's rim band is left out: pot walls and rims stand there, on both sides.
+    interior = candidate.footprint.contains(points, grow_cells=-_cells(scale.margin, scale.cell))
     near = (np.abs(height) > 2 * scale.threshold) & (np.abs(height) < scale.near) & interior
     above, below = int((near & (height > 0)).sum()), int((near & (height < 0)).sum())
     if max(above, below) < 10 or min(above, below) > 0.2 * max(above, below):

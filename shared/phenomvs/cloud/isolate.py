@@ -3,7 +3,7 @@
 Works in the gravity frame (``z`` up, ground at ``z = 0`` when it was found).
 The plant is what stands above the ground and hangs together: points are
 binned into voxels, voxels joined into connected pieces (26-neighbourhood),
-the largest piece is the plant's core, and smaller pieces are kept only when
+the largest piece near the ground's centre is the plant's core, and smaller pieces are kept only when
 they lie close to it (leaves cut off by a hole in the cloud) and are not
 ground furniture (a pot rim: low, hollow and ring-shaped around the stem;
 a non-green low piece when colours are known).
@@ -127,7 +127,7 @@ def _pieces_to_keep(points, colors, piece_of_point, piece_sizes, voxel, ground_f
     if sizes.max() == 0:  # everything looks like furniture: a tiny plant; trust size alone
         furniture[:] = False
         sizes = piece_sizes
-    core = int(np.argmax(sizes))
+    core = _core_piece(points, piece_of_point, sizes, ground_found)
     keep = np.zeros(n_pieces, dtype=bool)
     keep[core] = True
 
@@ -139,6 +139,21 @@ def _pieces_to_keep(points, colors, piece_of_point, piece_sizes, voxel, ground_f
     report.ground_furniture = int(piece_sizes[furniture].sum())
     report.detached = int(piece_sizes[~keep & ~furniture].sum())
     return keep
+
+
+def _core_piece(points, piece_of_point, sizes, ground_found) -> int:
+    """The piece that is the plant itself: the largest, preferring pieces near the ground's centre.
+
+    The gravity frame puts the centre of the ground patch at x = y = 0, so
+    the measured plant stands there; a neighbour in the next pot, however
+    large, stands aside.
+    """
+    if not ground_found:
+        return int(np.argmax(sizes))
+    radial = np.hypot(points[:, 0], points[:, 1])
+    nearest = np.full(len(sizes), np.inf)
+    np.minimum.at(nearest, piece_of_point, radial)
+    return int(np.argmax(sizes / (1.0 + (nearest / 0.1) ** 2)))
 
 
 def _thin(points: np.ndarray, voxel: float) -> np.ndarray:

@@ -1,0 +1,5 @@
+import sys
+
+from phenomvs.cli import main
+
+sys.exit(main())

@@ -1,0 +1,99 @@
+"""The command line, run as a user runs it: a real process, real files."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from phenomvs.cloud import PointCloud
+from phenomvs.cloud.io import read_cloud, write_cloud
+from scenes import apply, potted_plant, random_pose
+
+
+def run(*args, check=True):
+    proc = subprocess.run([sys.executable, "-m", "phenomvs", *map(str, args)], capture_output=True, text=True, timeout=300)
+    if check:
+        assert proc.returncode == 0, proc.stderr
+    return proc
+
+
+@pytest.fixture(scope="module")
+def scene_ply(tmp_path_factory):
+    points, colors, labels = potted_plant(seed=11)
+    pose = random_pose(11)
+    path = tmp_path_factory.mktemp("cli") / "plant.ply"
+    write_cloud(path, PointCloud(apply(pose, points), colors=colors, fields={"organ": labels}))
+    return path, pose
+
+
+def test_traits_json(scene_ply):
+    path, _ = scene_ply
+    result = json.loads(run("traits", path, "--json").stdout)
+    assert result["schema"] == "phenomvs.traits/1"
+    assert result["plant_height"] == pytest.approx(0.5, rel=0.02)
+    assert result["stem_length"] is None
+    assert any(w.startswith("stem_length:") for w in result["quality"]["warnings"])
+
+
+def test_traits_table_is_readable(scene_ply):
+    out = run("traits", scene_ply[0]).stdout
+    assert "plant_height" in out and "0.50" in out and "traits not measured yet" in out
+    assert "{" not in out.splitlines()[0]
+
+
+def test_traits_out_writes_aligned_plant_and_result(scene_ply, tmp_path):
+    path, _ = scene_ply
+    run("traits", path, "--labels", "organ", "--up", "auto", "--out", tmp_path / "o")
+    plant = read_cloud(tmp_path / "o" / "plant.ply")
+    result = json.loads((tmp_path / "o" / "traits.json").read_text())
+    assert len(plant) == result["quality"]["points"]
+    assert plant.points[:, 2].max() == pytest.approx(result["plant_height"], abs=1e-6)
+    assert plant.points[:, 2].min() > -0.01  # stands on z = 0
+
+
+def test_up_given_as_vector(scene_ply):
+    path, pose = scene_ply
+    up = ",".join(f"{v:.6f}" for v in pose[:3, :3] @ [0, 0, 1])
+    result = json.loads(run("traits", path, "--json", "--up", up).stdout)
+    assert result["plant_height"] == pytest.approx(0.5, rel=0.02)
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        (b"", "empty"),
+        (b"\xff\xd8\xff\xe0 not a ply", "cannot read"),
+        (b"ply\nformat binary_little_endian 1.0\nelement vertex 1000\nproperty float x\nproperty float y\n"
+         b"property float z\nend_header\n" + b"\0" * 120, "cannot read"),
+    ],
+    ids=["empty", "jpeg-as-ply", "truncated"],
+)
+def test_bad_files_give_one_line_error(tmp_path, content, message):
+    path = tmp_path / "bad.ply"
+    path.write_bytes(content)
+    proc = run("traits", path, check=False)
+    assert proc.returncode == 1
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("phenomvs: error:") and message in lines[0]
+    assert "Traceback" not in proc.stderr
+
+
+def test_missing_file_and_bad_up(tmp_path):
+    proc = run("traits", tmp_path / "none.ply", check=False)
+    assert proc.returncode == 1 and "no such file" in proc.stderr
+    proc = run("traits", tmp_path / "none.ply", "--up", "0,0", check=False)
+    assert proc.returncode == 1 and "--up" in proc.stderr
+
+
+def test_all_nan_cloud_is_a_clear_error(tmp_path):
+    path = tmp_path / "nan.ply"
+    write_cloud(path, PointCloud(np.full((50, 3), np.nan)))
+    proc = run("traits", path, check=False)
+    assert proc.returncode == 1 and "finite points" in proc.stderr
+
+
+def test_usage_errors_exit_2():
+    assert run("synth", "/tmp/x", "--stage", "9", check=False).returncode == 2
+    assert run("bogus", check=False).returncode == 2
