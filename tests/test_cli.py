@@ -56,7 +56,7 @@ def test_traits_out_writes_aligned_plant_and_result(scene_ply, tmp_path):
 def test_up_given_as_vector(scene_ply):
     path, pose = scene_ply
     up = ",".join(f"{v:.6f}" for v in pose[:3, :3] @ [0, 0, 1])
-    result = json.loads(run("traits", path, "--json", "--up", up).stdout)
+    result = json.loads(run("traits", path, "--json", f"--up={up}").stdout)  # = form: up may start with "-"
     assert result["plant_height"] == pytest.approx(0.5, rel=0.02)
 
 
@@ -64,9 +64,9 @@ def test_up_given_as_vector(scene_ply):
     "content, message",
     [
         (b"", "empty"),
-        (b"\xff\xd8\xff\xe0 not a ply", "cannot read"),
+        (b"\xff\xd8\xff\xe0 not a ply", "looks like a JPEG"),
         (b"ply\nformat binary_little_endian 1.0\nelement vertex 1000\nproperty float x\nproperty float y\n"
-         b"property float z\nend_header\n" + b"\0" * 120, "cannot read"),
+         b"property float z\nend_header\n" + b"\0" * 120, "truncated: expected 1000 vertices"),
     ],
     ids=["empty", "jpeg-as-ply", "truncated"],
 )

@@ -748,7 +748,8 @@ def _parse_numbers(path: Path, body: str, *, first_line: int, delimiter: str | N
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "input contained no data": handled by the caller
-            table = np.loadtxt(io.StringIO(body), dtype=np.float64, comments=("#", "//"), delimiter=delimiter, ndmin=2)
+            comments = ("#", "//") if "//" in body else "#"  # two markers make np.loadtxt half as fast
+            table = np.loadtxt(io.StringIO(body), dtype=np.float64, comments=comments, delimiter=delimiter, ndmin=2)
     except ValueError as exc:
         raise CloudFormatError(f"{path}: {_find_bad_row(body, first_line, delimiter, what) or _one_line(exc)}") from None
     return table
