@@ -116,3 +116,19 @@ def median_spacing(points: np.ndarray, sample: int = 20_000, seed: int = 0) -> f
     probe = points if len(points) <= sample else points[rng.choice(len(points), sample, replace=False)]
     distance, _ = cKDTree(points).query(probe, k=2)
     return float(np.median(distance[:, 1]))
+
+
+def neighbour_distance(points: np.ndarray, k: int = 4, percentile: float = 90.0, sample: int = 10_000, seed: int = 0) -> float:
+    """A percentile (m) of the distance from a point to its ``k``-th nearest neighbour.
+
+    With ``k = 4`` and the 90th percentile it is the scale at which nearly
+    every point has a few neighbours: the gap a connectivity test must
+    bridge, whether the cloud is dense multi-view stereo or a sparse scan.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) <= k:
+        return 0.0
+    rng = np.random.default_rng(seed)
+    probe = points if len(points) <= sample else points[rng.choice(len(points), sample, replace=False)]
+    distance, _ = cKDTree(points).query(probe, k=k + 1)
+    return float(np.percentile(distance[:, k], percentile))

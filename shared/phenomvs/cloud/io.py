@@ -39,8 +39,10 @@ PCD
     x y z; normal_x normal_y normal_z; ``rgb``/``rgba`` unpacked from PCL's
     0xAARRGGBB (stored as a float's bits or as uint32; in ASCII files PCL
     writes the uint32 as an integer, which is what is expected, though a
-    float written as text is decoded too). An ``rgba`` field whose alpha is
-    not 255 everywhere also gives an ``alpha`` field (uint8). Other fields
+    float written as text is decoded too; ``rgb`` is taken before ``rgba``
+    when a file has both, the other staying a uint32 field). An ``rgba``
+    field whose alpha is not 255 everywhere also gives an ``alpha`` field
+    (uint8). Other fields
     keep their name and type; a field with COUNT k > 1 becomes k fields
     ``name_0`` ... ``name_{k-1}``; padding fields named ``_`` are skipped.
     VIEWPOINT is ignored (points are returned as stored). An organised cloud
@@ -76,7 +78,9 @@ Text (``.xyz`` ``.txt`` ``.csv`` ``.pts``)
     ``fields=TOMATOPGT_TXT_FIELDS`` to name them ``class``, ``instance``,
     ``pal_r``, ``pal_g``, ``pal_b``.
 LAS / LAZ
-    Scaled coordinates as float64; red/green/blue as colours; ``intensity``
+    Scaled coordinates as float64; red/green/blue as colours (16-bit; a file
+    whose colour values all stay below 256 was written with 8-bit colours,
+    as some tools do, and is scaled by 1/255); ``intensity``
     and ``classification`` always as fields; the other standard dimensions
     (``return_number``, ``gps_time``, ``user_data``, ``point_source_id`` ...)
     as fields only when some point has a non-zero value; every extra
@@ -177,8 +181,9 @@ def write_cloud(path: str | Path, cloud: PointCloud, *, binary: bool = True) -> 
     """Write a point cloud; the format is chosen by the extension. Returns the path.
 
     ``binary`` applies to PLY and PCD (``False`` writes ASCII). A cloud the
-    format cannot hold (non-finite coordinates in LAS, a field of strings)
-    raises :class:`CloudFormatError` before anything is written.
+    format cannot hold (non-finite coordinates in LAS, a field of strings,
+    64-bit integers beyond 32 bits in PLY) raises :class:`CloudFormatError`
+    before the file is opened.
     """
     path = Path(path)
     writer = _WRITERS.get(path.suffix.lower())
@@ -272,7 +277,11 @@ def _write_ply(path: Path, cloud: PointCloud, *, binary: bool) -> None:
     if cloud.colors is not None:
         rgb = _colors_to_uint8(cloud.colors)
         columns += [(name, rgb[:, i]) for i, name in enumerate(_COLOR_NAMES[0])]
-    columns += [(name, _ply_scalar(values)) for name, values in cloud.fields.items()]
+    for name, values in cloud.fields.items():
+        values = _narrow(path, name, values, "PLY")
+        if values.dtype.itemsize == 8 and values.dtype.kind in "iu":
+            raise CloudFormatError(f"{path}: field {name!r} holds integers beyond 32 bits, which PLY cannot store")
+        columns.append((name, values))
     vertex = np.empty(len(cloud), dtype=[(name, values.dtype) for name, values in columns])
     for name, values in columns:
         vertex[name] = values
@@ -908,6 +917,11 @@ def _read_las(path: Path) -> PointCloud:
         raise CloudFormatError(f"{path}: not a LAS/LAZ file (no 'LASF' signature){_sniff(head[:16])}")
     if len(head) < 227:
         raise CloudFormatError(f"{path}: truncated: {len(head)} bytes, shorter than a LAS header")
+    major, minor, point_format = head[24], head[25], head[104] & 0x3F  # bits 6-7 of the format flag LAZ compression
+    if major != 1 or minor > 4:
+        raise CloudFormatError(f"{path}: unsupported LAS version {major}.{minor} (1.0-1.4 are known)")
+    if point_format > 10:
+        raise CloudFormatError(f"{path}: unknown LAS point format {point_format} (0-10 are defined)")
     try:
         with laspy.open(str(path)) as reader:
             header = reader.header

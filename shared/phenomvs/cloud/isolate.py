@@ -2,11 +2,13 @@
 
 Works in the gravity frame (``z`` up, ground at ``z = 0`` when it was found).
 The plant is what stands above the ground and hangs together: points are
-binned into voxels, voxels joined into connected pieces (26-neighbourhood),
-the largest piece near the ground's centre is the plant's core, and smaller pieces are kept only when
-they lie close to it (leaves cut off by a hole in the cloud) and are not
-ground furniture (a pot rim: low, hollow and ring-shaped around the stem;
-a non-green low piece when colours are known).
+binned into voxels and the voxels joined into connected pieces
+(26-neighbourhood). The largest piece near the ground's centre is the
+plant's core; other pieces are kept when a chain of small gaps ties them to
+it (a leaf cut off by a hole in the cloud) and they are not ground furniture
+(a pot rim: low, hollow and ring-shaped around the stem; a low piece that is
+not green, when colours are known). Without a ground there is no scene to
+cut the plant from, and only pieces floating far from the rest are dropped.
 """
 
 from __future__ import annotations
@@ -15,9 +17,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from phenomvs.cloud.filters import median_spacing, voxel_keys
+from phenomvs.cloud.filters import median_spacing, neighbour_distance, voxel_keys
 from phenomvs.cloud.ground import excess_green
 
 
@@ -28,7 +32,9 @@ class IsolationOptions:
     ``clearance``: least height above the ground of a plant point (``None``:
     from the ground's roughness and the point spacing); ``voxel_size``: the
     connectivity voxel (``None``: from the point spacing); ``attach_distance``:
-    a detached piece this close to the core is plant; ``min_piece_fraction``:
+    a detached piece this close to the core is plant; ``far_distance``: without
+    a ground, only pieces further than this from the rest are dropped;
+    ``min_piece_fraction``:
     smaller pieces (relative to the core) are noise; ``rim_height``: pieces
     wholly below this may be pot or tray.
     """
@@ -36,6 +42,7 @@ class IsolationOptions:
     clearance: float | None = None
     voxel_size: float | None = None
     attach_distance: float = 0.05
+    far_distance: float = 0.2
     min_piece_fraction: float = 0.002
     rim_height: float = 0.04
 
@@ -88,7 +95,7 @@ def isolate_plant(
         report.notes.append("no point stands above the ground")
         return mask, report
 
-    voxel = options.voxel_size or float(np.clip(2.5 * spacing, 2e-3, 0.02))
+    voxel = options.voxel_size or float(np.clip(1.5 * neighbour_distance(points[index]), 2e-3, 0.02))
     report.voxel_size = voxel
     piece_of_point, piece_sizes = _connected_pieces(points[index], voxel)
     report.pieces = len(piece_sizes)
@@ -131,11 +138,14 @@ def _pieces_to_keep(points, colors, piece_of_point, piece_sizes, voxel, ground_f
     keep = np.zeros(n_pieces, dtype=bool)
     keep[core] = True
 
-    core_tree = cKDTree(_thin(points[piece_of_point == core], voxel))
-    big_enough = (sizes >= max(10, options.min_piece_fraction * sizes[core])) & ~keep
-    for piece in np.flatnonzero(big_enough):
-        gap, _ = core_tree.query(_thin(points[piece_of_point == piece], voxel), k=1)
-        keep[piece] = gap.min() <= options.attach_distance
+    # Every piece may carry a chain (a sparse stem falls apart in specks), but specks are not kept.
+    big_enough = sizes >= max(10, options.min_piece_fraction * sizes[core])
+    if ground_found:
+        keep = _linked_to(core, sizes > 0, points, piece_of_point, options.attach_distance) & (big_enough | keep)
+    else:
+        # No ground, no scene to cut the plant from: the cloud is a plant already cut out (an organ
+        # cloud of another pipeline, a sparse scan in fragments). Only what floats far off goes.
+        keep = _linked_to(core, sizes > 0, points, piece_of_point, options.far_distance)
     report.ground_furniture = int(piece_sizes[furniture].sum())
     report.detached = int(piece_sizes[~keep & ~furniture].sum())
     return keep
@@ -156,11 +166,31 @@ def _core_piece(points, piece_of_point, sizes, ground_found) -> int:
     return int(np.argmax(sizes / (1.0 + (nearest / 0.1) ** 2)))
 
 
-def _thin(points: np.ndarray, voxel: float) -> np.ndarray:
-    """One point per voxel: enough to measure gaps between pieces."""
-    keys, _ = voxel_keys(points, voxel)
-    _, first = np.unique(keys, axis=0, return_index=True)
-    return points[first]
+def _linked_to(core: int, eligible: np.ndarray, points, piece_of_point, distance: float) -> np.ndarray:
+    """Pieces (bool per piece) joined to ``core`` by a chain of gaps no wider than ``distance``.
+
+    Single linkage over the pieces: a sparse single-view scan falls apart in
+    fragments that only a chain of small gaps ties to the stem. The gaps are
+    measured between points thinned to a quarter of ``distance``, which
+    keeps the pair search small.
+    """
+    chosen = eligible[piece_of_point]
+    thin_points, thin_piece = _thin(points[chosen], piece_of_point[chosen], distance / 4.0)
+    pairs = cKDTree(thin_points).query_pairs(distance, output_type="ndarray")
+    a, b = thin_piece[pairs[:, 0]], thin_piece[pairs[:, 1]]
+    between = a != b
+    n = len(eligible)
+    graph = coo_matrix((np.ones(int(between.sum())), (a[between], b[between])), shape=(n, n))
+    _, group = connected_components(graph, directed=False)
+    return eligible & (group == group[core])
+
+
+def _thin(points: np.ndarray, piece: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """One point per voxel and piece, with its piece id."""
+    keys, shape = voxel_keys(points, voxel)
+    linear = np.ravel_multi_index(keys.T, shape) * (piece.max() + 1) + piece
+    _, first = np.unique(linear, return_index=True)
+    return points[first], piece[first]
 
 
 def _is_ring(points: np.ndarray) -> bool:

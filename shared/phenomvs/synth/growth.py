@@ -220,13 +220,13 @@ def _leaflets(noise: np.ndarray, pairs: int, leaf_length: float) -> tuple[Leafle
         rank = pair / (pairs - 1)  # 0 lowest pair, 1 highest
         for side_index, side in enumerate((1, -1)):
             n = noise[2 * pair + side_index]
-            length = leaf_length * (0.15 + 0.07 * rank) * np.exp(0.08 * n[0])
+            length = leaf_length * (0.19 + 0.08 * rank) * np.exp(0.08 * n[0])
             blades.append(
                 LeafletParams(
                     position=petiole + (0.93 - petiole) * rank + 0.015 * side,
                     side=side,
                     length=float(length),
-                    width=float(length * 0.56 * np.exp(0.08 * n[1])),
+                    width=float(length * 0.58 * np.exp(0.08 * n[1])),
                     angle=float(70.0 - 22.0 * rank + 6.0 * n[2]),
                     tilt=float(12.0 + 5.0 * n[3]),
                     roll=float(10.0 * n[4]),
@@ -235,7 +235,7 @@ def _leaflets(noise: np.ndarray, pairs: int, leaf_length: float) -> tuple[Leafle
                 )
             )
     n = noise[-1]
-    terminal_length = leaf_length * 0.27 * np.exp(0.06 * n[0])
+    terminal_length = leaf_length * 0.30 * np.exp(0.06 * n[0])
     blades.append(
         LeafletParams(
             position=1.0,

@@ -1,0 +1,84 @@
+"""The pipeline on real clouds of ../shared/data (skipped where the data is absent).
+
+Neither set has manual trait measurements (see each SOURCE.md), so these
+tests check that the clouds load, that the ground is found or rightly not
+found, and that the traits are plausible against what SOURCE.md says.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from phenomvs.cloud.io import read_cloud
+from phenomvs.pipeline import MeasureOptions, measure_plant
+from phenomvs.settings import data_dir
+
+pytestmark = pytest.mark.realdata
+
+
+def _dataset(name: str) -> Path:
+    path = data_dir() / name
+    if not path.is_dir():
+        pytest.skip(f"data set {name!r} not found under {data_dir()} (set PHENOMVS_DATA_DIR)")
+    return path
+
+
+@pytest.fixture(scope="module")
+def tomatopgt():
+    root = _dataset("tomatopgt") / "Data_cSeg_Raw"
+    return {date: measure_plant(read_cloud(root / f"BFS_R_{date}.ply")) for date in ("05082025", "05152025")}
+
+
+def test_tomatopgt_seedling_has_no_ground_and_is_25mm_tall(tomatopgt):
+    # SOURCE.md: a ~2.5 cm tall seedling, z up, no soil in the scan (its lowest class is the root collar).
+    for measurement in tomatopgt.values():
+        result = measurement.result
+        assert result["ground"] is None
+        assert 0.020 < result["plant_height"] < 0.030
+        assert 0.005 < result["plant_width"] < 0.04
+        assert result["plant_depth"] <= result["plant_width"]
+        assert result["quality"]["points"] > 0.95 * result["quality"]["input_points"]
+
+
+def test_tomatopgt_seedling_grew_between_dates(tomatopgt):
+    early, late = tomatopgt["05082025"].result, tomatopgt["05152025"].result
+    assert late["plant_volume"] > early["plant_volume"]
+    assert late["canopy_area"] > early["canopy_area"]
+
+
+def _organ_plant_clouds():
+    root = data_dir() / "tomato_organ_clouds"
+    return sorted(root.glob("instances_and_traits_*/*_plant_[0-9]_pc.pcd")) if root.is_dir() else []
+
+
+@pytest.fixture(scope="module")
+def organ_plants():
+    paths = _organ_plant_clouds()
+    if not paths:
+        _dataset("tomato_organ_clouds")
+    # SOURCE.md: one plant each, cut out by the authors' pipeline from single-view RGB-D frames
+    # (sparse, in fragments), metres, greenhouse map frame with z up, up to ~1.35 m tall.
+    return {path.name: (read_cloud(path), measure_plant(read_cloud(path), MeasureOptions(up=(0.0, 0.0, 1.0))))
+            for path in paths}
+
+
+def test_greenhouse_plant_clouds_give_plausible_traits(organ_plants):
+    assert len(organ_plants) == 16
+    for name, (cloud, measurement) in organ_plants.items():
+        result = measurement.result
+        extent = np.ptp(cloud.points, axis=0)
+        assert result["ground"] is None, name
+        assert 0.3 < result["plant_height"] <= extent[2] + 1e-9, name
+        assert result["plant_width"] <= np.hypot(extent[0], extent[1]) + 1e-9, name
+        assert result["quality"]["points"] >= 0.7 * len(cloud), name
+
+
+def test_greenhouse_plant_clouds_are_kept_whole(organ_plants):
+    # Without a ground the cloud is taken as the plant; only pieces floating over 20 cm from the
+    # rest go. Two of the 16 hold such pieces (33_plant_2: 6 points far below; 33_plant_9: a lobe
+    # 0.4 m aside, likely a neighbour's leaves), so the other 14 must come through whole.
+    whole = [name for name, (cloud, m) in organ_plants.items()
+             if m.result["quality"]["points"] >= 0.99 * len(cloud)
+             and m.result["plant_height"] == pytest.approx(np.ptp(cloud.points[:, 2]), rel=1e-6)]
+    assert len(whole) >= 14, sorted(set(organ_plants) - set(whole))
