@@ -114,6 +114,23 @@ def fit_plane_lstsq(points: np.ndarray) -> tuple[np.ndarray, float]:
     return normal, float(-normal @ centroid)
 
 
+def fit_plane_robust(points: np.ndarray, rounds: int = 3) -> tuple[np.ndarray, float]:
+    """Least-squares plane refitted on the points within 2.5 robust sigmas of the last fit.
+
+    A rim or a leaf lying on the soil pulls a plain least-squares fit; the
+    trimmed refit keeps the soil's own plane.
+    """
+    normal, offset = fit_plane_lstsq(points)
+    for _ in range(rounds):
+        residual = np.abs(points @ normal + offset)
+        sigma = 1.4826 * np.median(residual) + 1e-9
+        inliers = residual < 2.5 * sigma
+        if inliers.sum() < 3 or inliers.all():
+            break
+        normal, offset = fit_plane_lstsq(points[inliers])
+    return normal, offset
+
+
 # --------------------------------------------------------------- footprint
 
 
@@ -132,12 +149,21 @@ class _Footprint:
         return float(self.mask.sum()) * self.cell**2
 
     def contains(self, points: np.ndarray, grow_cells: int = 0) -> np.ndarray:
-        """Mask (N,) of points whose projection falls on the patch, grown (or shrunk if < 0)."""
-        mask = self.mask
-        if grow_cells > 0:
-            mask = ndimage.binary_dilation(mask, iterations=grow_cells)
-        elif grow_cells < 0:
-            mask = ndimage.binary_erosion(mask, iterations=-grow_cells)
+        """Mask (N,) of points whose projection falls on the patch, grown by ``grow_cells``."""
+        mask = ndimage.binary_dilation(self.mask, iterations=grow_cells) if grow_cells > 0 else self.mask
+        return self._hits(points, mask)
+
+    def centre_contains(self, points: np.ndarray, depth: float = 0.4) -> np.ndarray:
+        """Mask (N,) of points whose projection falls on the patch's centre.
+
+        The centre is where the distance to the patch's edge is at least
+        ``depth`` times its largest value: the middle 60 % of a pot's soil
+        disk, the middle strip of a slab. Pot walls and rims stand outside it.
+        """
+        inset = ndimage.distance_transform_edt(np.pad(self.mask, 1))[1:-1, 1:-1]
+        return self._hits(points, inset >= depth * inset.max())
+
+    def _hits(self, points: np.ndarray, mask: np.ndarray) -> np.ndarray:
         ij = np.floor((points @ self.basis.T - self.origin) / self.cell).astype(np.int64)
         inside = (ij >= 0).all(axis=1) & (ij[:, 0] < mask.shape[0]) & (ij[:, 1] < mask.shape[1])
         hit = np.zeros(len(points), dtype=bool)
@@ -160,9 +186,13 @@ def _largest_patch(inlier_points: np.ndarray, normal: np.ndarray, cell: float) -
     shape = ij.max(axis=0) + 2
     grid = np.zeros(shape, dtype=bool)
     grid[ij[:, 0], ij[:, 1]] = True
-    # Close one-cell gaps (uneven density) before looking for connected patches.
-    closed = ndimage.binary_closing(grid, structure=np.ones((3, 3)), iterations=1) | grid
-    labels, count = ndimage.label(closed, structure=np.ones((3, 3)))
+    square = np.ones((3, 3), dtype=bool)
+    # Close one-cell gaps (uneven density), then open: the thin rings and lines where a pot wall or
+    # a stem crosses the plane are no ground, and would join the soil to what stands beside it.
+    solid = ndimage.binary_opening(ndimage.binary_closing(grid, structure=square) | grid, structure=square)
+    labels, count = ndimage.label(solid, structure=square)
+    if count == 0:  # nothing thicker than a line: keep the raw cells, the patch will be too small
+        labels, count = ndimage.label(grid, structure=square)
     point_labels = labels[ij[:, 0], ij[:, 1]]
     sizes = np.bincount(point_labels, minlength=count + 1)
     sizes[0] = 0
@@ -209,7 +239,7 @@ def find_ground(
     cell = float(np.clip(3.0 * spacing, 1e-3, 0.03))
 
     extent = float(np.ptp(work, axis=0).max())
-    scale = _Scale(threshold, cell, near=min(0.05, 0.25 * extent), margin=max(2 * cell, min(0.01, 0.05 * extent)))
+    scale = _Scale(threshold, cell, margin=max(2 * cell, min(0.01, 0.05 * extent)))
 
     best, best_score = None, 0.0
     for candidate in _peel_planes(search, threshold, cell, options, rng):
@@ -244,7 +274,6 @@ class _Scale:
 
     threshold: float  # RANSAC inlier distance
     cell: float  # raster cell of a plane's footprint
-    near: float  # "just above the ground": how high the stem base is looked for
     margin: float  # how far beyond its footprint a ground's support may reach (pot wall, rim)
 
 
@@ -272,8 +301,14 @@ def _peel_planes(points, threshold, cell, options, rng):
             return
         footprint = _largest_patch(remaining[inliers], normal, cell)
         patch_points = remaining[inliers][footprint.patch]
-        if len(patch_points) >= 3:
-            normal, offset = fit_plane_lstsq(patch_points)
+        # Refit on the patch's inner part (the rings where a pot wall or rim cross the plane tilt it),
+        # choosing the inliers anew each round: a band clipped by a tilted plane keeps its tilt.
+        inner = footprint.centre_contains(remaining, depth=0.25)
+        for _ in range(3):
+            fit_points = remaining[inner & (np.abs(remaining @ normal + offset) < threshold)]
+            if len(fit_points) < 50:
+                break
+            normal, offset = fit_plane_robust(fit_points)
         yield _Candidate(normal, offset, footprint, patch_points)
         remaining = remaining[~inliers]
 
@@ -282,7 +317,7 @@ def _orient(candidate, points, plant, up, scale: _Scale) -> np.ndarray | None:
     """The candidate's normal, signed to point into the plant's side, or ``None`` if it is no ground.
 
     The user's ``up`` or plant labels decide when given. Otherwise the
-    stem must be seen rising from the patch's interior: just above soil, a
+    stem must be seen rising from the patch's centre: just above soil, a
     slab or a table something stands, while just under them nothing can be
     seen. A leaf has no such asymmetry, so it is rejected here.
     """
@@ -295,10 +330,12 @@ def _orient(candidate, points, plant, up, scale: _Scale) -> np.ndarray | None:
             return None
         return normal if np.median(height[plant]) > 0 else -normal
 
-    # The patch's rim band is left out: pot walls and rims stand there, on both sides.
-    interior = candidate.footprint.contains(points, grow_cells=-_cells(scale.margin, scale.cell))
-    near = (np.abs(height) > 2 * scale.threshold) & (np.abs(height) < scale.near) & interior
-    above, below = int((near & (height > 0)).sum()), int((near & (height < 0)).sum())
+    # Only the column over the patch's centre counts: pot walls and rims stand at its edge, on both
+    # sides of it. The column starts clear of the patch's own roughness (noise, a tilt of the fit).
+    centre = candidate.footprint.centre_contains(points)
+    rough = np.sqrt(np.mean((candidate.patch_points @ normal + candidate.offset) ** 2))
+    column = (np.abs(height) > max(2 * scale.threshold, 4 * rough)) & centre
+    above, below = int((column & (height > 0)).sum()), int((column & (height < 0)).sum())
     if max(above, below) < 10 or min(above, below) > 0.2 * max(above, below):
         return None
     return normal if above > below else -normal

@@ -5,7 +5,8 @@ The plant is what stands above the ground and hangs together: points are
 binned into voxels and the voxels joined into connected pieces
 (26-neighbourhood). The largest piece near the ground's centre is the
 plant's core; other pieces are kept when a chain of small gaps ties them to
-it (a leaf cut off by a hole in the cloud) and they are not ground furniture
+it (a leaf cut off by a hole in the cloud), they are not specks (floating
+stereo outliers are small against the plant), and they are not ground furniture
 (a pot rim: low, hollow and ring-shaped around the stem; a low piece that is
 not green, when colours are known). Without a ground there is no scene to
 cut the plant from, and only pieces floating far from the rest are dropped.
@@ -43,7 +44,7 @@ class IsolationOptions:
     voxel_size: float | None = None
     attach_distance: float = 0.05
     far_distance: float = 0.2
-    min_piece_fraction: float = 0.002
+    min_piece_fraction: float = 0.01
     rim_height: float = 0.04
 
 

@@ -30,7 +30,7 @@ class MVSDefects:
     min_views : views a point needs to be reconstructed
     max_view_angle : a camera this far off the surface normal does not count
     view_saturation : point density grows with the views up to this many
-        (a point seen twice is reconstructed half as often as one seen four times)
+        (a point seen by 3 cameras is reconstructed half as often as one seen by 6)
     density_variation : standard deviation of the log of a smooth random
         density field (0: uniform density)
     density_length : the field's wavelength, m
@@ -48,12 +48,12 @@ class MVSDefects:
     """
 
     occlusion: bool = True
-    cameras: int = 36
-    camera_elevations: tuple[float, ...] = (20.0, 50.0)
+    cameras: int = 30
+    camera_elevations: tuple[float, ...] = (15.0, 45.0)
     camera_distance: float = 1.6
     min_views: int = 2
     max_view_angle: float = 80.0
-    view_saturation: int = 4
+    view_saturation: int = 12
     density_variation: float = 0.4
     density_length: float = 0.25
     noise_sigma: float = 0.001

@@ -10,13 +10,13 @@ like the weekly captures of the 3DPhenoMVS paper:
 =====  =========  ==============  ==========================================
 stage  nodes      height          what is there
 =====  =========  ==============  ==========================================
-1      3          8 - 12 cm       seedling, three small leaves, small pot
-2      6          ~ 20 cm
-3      9          ~ 40 cm         first big leaves, plants now in big pots
-4      12 - 13    ~ 60 cm         first truss in flower (no fruit yet)
-5      15 - 17    ~ 0.9 m         first truss with green fruit
+1      3          8.5 - 12 cm     seedling, three small leaves, 8 cm pot
+2      6          ~ 25 cm
+3      9 - 10     ~ 50 cm         first big leaves; now in a 28 cm pot or on a slab
+4      12 - 13    ~ 75 cm         no fruit yet (a truss is built once it carries fruit)
+5      15 - 17    ~ 1.0 m         first truss with green fruit
 6      18 - 20    ~ 1.2 m
-7      21 - 24    1.4 - 1.6 m     three or four trusses, the lowest ripening
+7      21 - 23    1.3 - 1.8 m     three or four trusses, the lowest ripening
 =====  =========  ==============  ==========================================
 
 Development is counted in plastochrons, the time between two new nodes
@@ -102,9 +102,9 @@ class Genotype:
 
 def draw_genotype(rng: np.random.Generator) -> Genotype:
     """Draw a plant. The number and order of draws never depend on a stage."""
-    vigour = float(np.clip(rng.normal(1.0, 0.06), 0.85, 1.15))
+    vigour = float(np.clip(rng.normal(1.0, 0.05), 0.9, 1.1))
     return Genotype(
-        node_rate=float(rng.uniform(2.95, 3.45)),
+        node_rate=float(rng.uniform(3.0, 3.4)),
         hypocotyl=float(rng.uniform(0.055, 0.07)),
         internode_scale=0.080 * vigour,
         stem_thickness=float(np.clip(rng.normal(1.0, 0.07), 0.85, 1.15)),
@@ -220,13 +220,13 @@ def _leaflets(noise: np.ndarray, pairs: int, leaf_length: float) -> tuple[Leafle
         rank = pair / (pairs - 1)  # 0 lowest pair, 1 highest
         for side_index, side in enumerate((1, -1)):
             n = noise[2 * pair + side_index]
-            length = leaf_length * (0.19 + 0.08 * rank) * np.exp(0.08 * n[0])
+            length = leaf_length * (0.21 + 0.09 * rank) * np.exp(0.08 * n[0])
             blades.append(
                 LeafletParams(
                     position=petiole + (0.93 - petiole) * rank + 0.015 * side,
                     side=side,
                     length=float(length),
-                    width=float(length * 0.58 * np.exp(0.08 * n[1])),
+                    width=float(length * 0.6 * np.exp(0.08 * n[1])),
                     angle=float(70.0 - 22.0 * rank + 6.0 * n[2]),
                     tilt=float(12.0 + 5.0 * n[3]),
                     roll=float(10.0 * n[4]),
@@ -235,13 +235,13 @@ def _leaflets(noise: np.ndarray, pairs: int, leaf_length: float) -> tuple[Leafle
                 )
             )
     n = noise[-1]
-    terminal_length = leaf_length * 0.30 * np.exp(0.06 * n[0])
+    terminal_length = leaf_length * 0.32 * np.exp(0.06 * n[0])
     blades.append(
         LeafletParams(
             position=1.0,
             side=0,
             length=float(terminal_length),
-            width=float(terminal_length * 0.6 * np.exp(0.08 * n[1])),
+            width=float(terminal_length * 0.62 * np.exp(0.08 * n[1])),
             angle=0.0,
             tilt=float(10.0 + 5.0 * n[3]),
             roll=float(8.0 * n[4]),
@@ -295,9 +295,9 @@ def _fruit(genotype: Genotype, truss: int, index: int, age: int) -> FruitParams:
 
 
 def _support(genotype: Genotype, stage: int) -> PotParams | SlabParams:
-    """A 10 cm pot for the seedling weeks; then a 25 - 30 cm pot, or a slab in a greenhouse row."""
+    """An 8 cm pot for the seedling weeks; then a 25 - 30 cm pot, or a slab in a greenhouse row."""
     if stage <= 2:
-        return PotParams(top_radius=0.05, bottom_radius=0.038, depth=0.08, rim_height=0.01, wall=0.003,
+        return PotParams(top_radius=0.04, bottom_radius=0.031, depth=0.065, rim_height=0.008, wall=0.003,
                          color=genotype.pot_color)
     if genotype.on_slab:
         return SlabParams(length=1.0, width=0.2, height=0.075, color=_SLAB_COLOR)

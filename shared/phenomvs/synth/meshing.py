@@ -57,13 +57,12 @@ def grid_triangles(rows: int, cols: int, wrap: bool = False) -> np.ndarray:
     return np.concatenate([np.column_stack([a, b, c]), np.column_stack([b, d, c])])
 
 
-def tube(centres: np.ndarray, radii: np.ndarray, sides: int) -> tuple[np.ndarray, np.ndarray]:
-    """A tube around ring centres (R, 3) with radii (R,): vertices (R * sides, 3), triangles.
+def tube(centres: np.ndarray, tangents: np.ndarray, radii: np.ndarray, sides: int) -> tuple[np.ndarray, np.ndarray]:
+    """A tube of rings around centres (R, 3) with unit tangents (R, 3) and radii (R,).
 
-    Ring ends stay open; a radius of 0 closes a ring to a point.
+    Returns vertices (R * sides, 3) and triangles; the ends stay open, and a
+    radius of 0 closes a ring to a point.
     """
-    tangents = np.gradient(centres, axis=0)
-    tangents /= np.linalg.norm(tangents, axis=1, keepdims=True)
     normal, binormal = tube_frames(tangents)
     angle = np.linspace(0.0, 2.0 * np.pi, sides, endpoint=False)
     around = np.cos(angle)[None, :, None] * normal[:, None, :] + np.sin(angle)[None, :, None] * binormal[:, None, :]
@@ -84,7 +83,7 @@ def ring_arcs(start: float, stop: float, step: float, dome: float = 0.0) -> np.n
 
 def axis_tube(axis: Polyline, arcs: np.ndarray, radii: np.ndarray, sides: int) -> tuple[np.ndarray, np.ndarray]:
     """A tube along ``axis`` with rings at arc positions ``arcs`` and radii ``radii``."""
-    return tube(axis.at(arcs), radii, sides)
+    return tube(axis.at(arcs), axis.tangent_at(arcs), radii, sides)
 
 
 def blade_mesh(blade: Blade, grid: tuple[int, int] = BLADE_GRID) -> tuple[np.ndarray, np.ndarray]:
@@ -192,8 +191,10 @@ def plant_mesh(model: PlantModel) -> TriangleMesh:
 
 
 def add_stem(parts: MeshParts, stem: StemGeometry) -> None:
+    """The main stem from the soil to its domed tip."""
     arcs = ring_arcs(0.0, stem.axis.length, STEM_RING_STEP, dome=stem.dome_length)
-    vertices, triangles = axis_tube(stem.axis, arcs, stem.radius_at(arcs), STEM_SIDES)
+    # The exact tangent keeps the base ring flat on the soil.
+    vertices, triangles = tube(stem.axis.at(arcs), stem.tangent_at(arcs), stem.radius_at(arcs), STEM_SIDES)
     parts.add(vertices, triangles, colors.textured(colors.STEM, vertices, 0.05, 0.05), Organ.STEM)
 
 
@@ -211,15 +212,13 @@ def add_leaf(parts: MeshParts, leaf: LeafGeometry) -> None:
 
 
 def add_truss(parts: MeshParts, truss: TrussGeometry) -> None:
-    length = truss.axis.length
-    arcs = ring_arcs(0.0, length, BRANCH_RING_STEP, dome=0.6 * truss.radius)
-    radii = truss.radius * (1.0 - 0.4 * arcs / length)
-    into_dome = np.clip((arcs - (length - 0.6 * truss.radius)) / (0.6 * truss.radius), 0.0, 1.0)
-    vertices, triangles = axis_tube(truss.axis, arcs, radii * np.sqrt(1.0 - into_dome**2), BRANCH_SIDES)
+    """Peduncle and pedicels (label PEDUNCLE, instance 0), then each fruit with its id."""
+    arcs = ring_arcs(0.0, truss.axis.length, BRANCH_RING_STEP, dome=truss.dome_length)
+    vertices, triangles = axis_tube(truss.axis, arcs, truss.radius_at(arcs), BRANCH_SIDES)
     parts.add(vertices, triangles, colors.PEDUNCLE, Organ.PEDUNCLE)
     for pedicel, fruit in zip(truss.pedicels, truss.fruits):
         arcs = ring_arcs(0.0, pedicel.length, BRANCH_RING_STEP)
-        vertices, triangles = axis_tube(pedicel, arcs, np.full(len(arcs), 0.45 * truss.radius), BRANCH_SIDES)
+        vertices, triangles = axis_tube(pedicel, arcs, np.full(len(arcs), truss.pedicel_radius), BRANCH_SIDES)
         parts.add(vertices, triangles, colors.PEDUNCLE, Organ.PEDUNCLE)
         vertices, triangles = ellipsoid_mesh(fruit)
         parts.add(vertices, triangles, colors.textured(colors.fruit_color(fruit.ripeness), vertices, 0.04, 0.03),
@@ -227,6 +226,7 @@ def add_truss(parts: MeshParts, truss: TrussGeometry) -> None:
 
 
 def add_support(parts: MeshParts, support: PotParams | SlabParams) -> None:
+    """The pot or the slab, label BACKGROUND."""
     if isinstance(support, PotParams):
         add_pot(parts, support)
     else:

@@ -29,6 +29,8 @@ from phenomvs.synth.params import (
     LeafletParams,
     LeafParams,
     PlantParams,
+    PotParams,
+    SlabParams,
     StemParams,
     TrussParams,
 )
@@ -36,7 +38,7 @@ from phenomvs.synth.params import (
 UP = np.array([0.0, 0.0, 1.0])
 #: Vertex spacing of the dense axes, m.
 AXIS_STEP = 1e-3
-#: Leaves and fruit keep this far above the support's top (pot rim or slab), m.
+#: Leaves keep this far above the support's top (pot rim or slab), m: their droop eases where needed.
 FLOOR_CLEARANCE = 0.01
 #: How far pedicels hang out from the vertical, degrees.
 PEDICEL_ANGLE = 40.0
@@ -55,13 +57,20 @@ class StemGeometry:
     ----------
     axis : Polyline from (0, 0, 0) to the shoot tip, vertices about 0.5 mm apart
     node_arcs : (n,) arc position of each node on the axis, m, bottom up
-    radius_base, radius_top : radius at the soil and at the top node, m
+    params : the stem's parameters (for the axis' exact tangent)
     """
 
     axis: Polyline
     node_arcs: np.ndarray
-    radius_base: float
-    radius_top: float
+    params: StemParams
+
+    @property
+    def radius_base(self) -> float:
+        return self.params.radius_base
+
+    @property
+    def radius_top(self) -> float:
+        return self.params.radius_top
 
     @property
     def dome_length(self) -> float:
@@ -72,6 +81,13 @@ class StemGeometry:
     def nodes(self) -> np.ndarray:
         """(n, 3) node positions on the stem axis, bottom up."""
         return self.axis.at(self.node_arcs)
+
+    def tangent_at(self, s: np.ndarray | float) -> np.ndarray:
+        """Exact unit tangents (..., 3) of the stem axis at arc positions ``s``; vertical at the soil."""
+        s = np.asarray(s, dtype=np.float64)
+        z = np.interp(s.ravel(), self.axis.arc, self.axis.points[:, 2])
+        tangent = np.column_stack([_stem_slope(self.params, z), np.ones_like(z)])
+        return (tangent / np.linalg.norm(tangent, axis=1, keepdims=True)).reshape(s.shape + (3,))
 
     def radius_at(self, s: np.ndarray | float) -> np.ndarray:
         """Stem radius (m) at arc positions ``s``.
@@ -99,16 +115,32 @@ def build_stem(params: StemParams) -> StemGeometry:
     keep = arc < total
     tip = np.array([np.interp(total, arc, centre[:, i]) for i in range(3)])
     axis = Polyline(np.vstack([centre[keep], tip]))
-    return StemGeometry(axis=axis, node_arcs=node_arcs, radius_base=params.radius_base, radius_top=params.radius_top)
+    return StemGeometry(axis=axis, node_arcs=node_arcs, params=params)
+
+
+_LEAN_ONSET = 0.05  # m: the lean builds up over the first few centimetres
 
 
 def _stem_offset(params: StemParams, z: np.ndarray) -> np.ndarray:
-    """Sideways offset (K, 2) of the stem axis at heights z: a lean plus gentle bends, flat at z = 0."""
-    lean = np.asarray(params.lean)[None, :] * (z**2 / (z + 0.05))[:, None]
+    """Sideways offset (K, 2) of the stem axis at heights z (K,): a lean plus gentle bends, flat at z = 0."""
+    lean = np.asarray(params.lean)[None, :] * (z**2 / (z + _LEAN_ONSET))[:, None]
+    phase = 2.0 * np.pi * z[:, None] / params.bend_wavelengths[None, :]
+    bends = params.bend_amplitudes[None, :] * (1.0 - np.cos(phase))
+    return lean + bends @ _bend_directions(params)
+
+
+def _stem_slope(params: StemParams, z: np.ndarray) -> np.ndarray:
+    """Derivative (K, 2) of :func:`_stem_offset` with respect to z; zero at z = 0."""
+    lean = np.asarray(params.lean)[None, :] * ((z**2 + 2.0 * z * _LEAN_ONSET) / (z + _LEAN_ONSET) ** 2)[:, None]
+    wavenumber = 2.0 * np.pi / params.bend_wavelengths[None, :]
+    bends = params.bend_amplitudes[None, :] * wavenumber * np.sin(wavenumber * z[:, None])
+    return lean + bends @ _bend_directions(params)
+
+
+def _bend_directions(params: StemParams) -> np.ndarray:
+    """(B, 2) unit vectors of the bends' directions."""
     directions = np.radians(params.bend_directions)
-    bend_dirs = np.column_stack([np.cos(directions), np.sin(directions)])  # (B, 2)
-    bends = params.bend_amplitudes[None, :] * (1.0 - np.cos(2.0 * np.pi * z[:, None] / params.bend_wavelengths[None, :]))
-    return lean + bends @ bend_dirs
+    return np.column_stack([np.cos(directions), np.sin(directions)])
 
 
 # ------------------------------------------------------------------ leaves
@@ -120,7 +152,7 @@ class Blade:
 
     ``surface(u, v)`` maps u in [0, 1] (base to tip along the midrib) and
     v in [-1, 1] (across) to points. The midrib runs along ``direction``,
-    curls down along ``-normal``; the blade is widest at 37.5 % of its
+    curls down along ``-normal``; the blade is widest at a third of its
     length, pointed at the tip, and its edges bend by ``cupping``.
     """
 
@@ -207,7 +239,7 @@ class LeafGeometry:
 def build_leaf(leaf_id: int, params: LeafParams, stem: StemGeometry, floor: float) -> LeafGeometry:
     """The leaf at node ``leaf_id``, its droop eased where it would sink below ``floor`` (m)."""
     node_arc = stem.node_arcs[leaf_id - 1]
-    node, stem_tangent = stem.axis.at(node_arc), stem.axis.tangent_at(node_arc)
+    node, stem_tangent = stem.axis.at(node_arc), stem.tangent_at(node_arc)
     stem_radius = float(stem.radius_at(node_arc))
     for ease in (1.0, 0.75, 0.5, 0.25, 0.0):
         axis = _leaf_axis(node, params, params.droop * ease)
@@ -320,12 +352,36 @@ class FruitGeometry:
 
 @dataclass(frozen=True)
 class TrussGeometry:
-    """A truss as built: its axis from the stem axis, straight pedicels, the fruit."""
+    """A truss as built: its axis from the stem axis, straight pedicels, the fruit.
+
+    Attributes
+    ----------
+    axis : Polyline of the peduncle and the truss' rachis, from the stem axis
+    radius : peduncle radius at the stem, m (tapers to 60 % at the end)
+    pedicels : straight, from the axis to each fruit's top
+    fruits : proximal to distal
+    """
 
     axis: Polyline
     radius: float
     pedicels: tuple[Polyline, ...]
     fruits: tuple[FruitGeometry, ...]
+
+    @property
+    def pedicel_radius(self) -> float:
+        return 0.45 * self.radius
+
+    @property
+    def dome_length(self) -> float:
+        """Length of the round cap that closes the truss' end, m."""
+        return 0.6 * self.radius
+
+    def radius_at(self, s: np.ndarray | float) -> np.ndarray:
+        """Radius (m) of the truss axis at arc positions ``s``."""
+        s = np.asarray(s, dtype=np.float64)
+        length = self.axis.length
+        into_dome = np.clip((s - (length - self.dome_length)) / self.dome_length, 0.0, 1.0)
+        return self.radius * (1.0 - 0.4 * np.clip(s / length, 0.0, 1.0)) * np.sqrt(1.0 - into_dome**2)
 
 
 def build_truss(params: TrussParams, stem: StemGeometry, first_fruit_id: int) -> TrussGeometry:
@@ -386,7 +442,7 @@ class PlantModel:
     trusses: tuple[TrussGeometry, ...]
 
     @property
-    def support(self):
+    def support(self) -> PotParams | SlabParams:
         return self.params.support
 
     @property

@@ -18,7 +18,7 @@ from phenomvs.cloud.pointcloud import PointCloud
 from phenomvs.labels import INSTANCE_FIELD, LABEL_FIELD, Organ
 from phenomvs.synth import defects as mvs
 from phenomvs.synth.defects import MVSDefects
-from phenomvs.synth.visibility import camera_rings, raycasting_scene, view_counts
+from phenomvs.synth.visibility import camera_rings, estimated_view_counts, raycasting_scene
 
 #: Rounds of drawing more candidates before giving up on reaching ``n_points`` visible points.
 MAX_ROUNDS = 6
@@ -79,12 +79,6 @@ class SurfaceSampler:
         return SurfaceSample(points, self.face_normals[faces], colors, faces)
 
 
-def sample_surface(mesh: TriangleMesh, count: int, rng: np.random.Generator,
-                   face_weights: np.ndarray | None = None) -> SurfaceSample:
-    """``count`` points on the mesh's surface, uniform by area (times ``face_weights``)."""
-    return SurfaceSampler(mesh, face_weights).sample(count, rng)
-
-
 def sample_cloud(mesh: TriangleMesh, n_points: int, rng: np.random.Generator,
                  defects: MVSDefects = MVSDefects()) -> tuple[PointCloud, np.ndarray]:
     """A point cloud of ``n_points`` points sampled from ``mesh`` as an MVS reconstruction would give it.
@@ -118,10 +112,10 @@ def sample_cloud(mesh: TriangleMesh, n_points: int, rng: np.random.Generator,
     instances = mesh.face_fields[INSTANCE_FIELD][surface.faces].astype(np.int32)
 
     low, high = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
-    stray = np.vstack([
-        mvs.scattered_outliers(low, high, n_outliers, defects.outlier_margin, rng),
-        mvs.floating_clusters(surface.points, n_clustered, max(defects.clusters, 1), defects.cluster_sigma, rng),
-    ])
+    stray = mvs.scattered_outliers(low, high, n_outliers, defects.outlier_margin, rng)
+    if n_clustered:
+        clustered = mvs.floating_clusters(surface.points, n_clustered, defects.clusters, defects.cluster_sigma, rng)
+        stray = np.vstack([stray, clustered])
     points = np.vstack([points, stray])
     colors = np.vstack([colors, mvs.outlier_colors(len(stray), rng)])
     labels = np.concatenate([labels, np.full(len(stray), Organ.BACKGROUND, dtype=np.int32)])
@@ -156,23 +150,35 @@ def _visible_surface(mesh: TriangleMesh, count: int, rng: np.random.Generator, d
     cameras = camera_rings(mesh.vertices.min(axis=0), mesh.vertices.max(axis=0), defects.cameras,
                            defects.camera_elevations, defects.camera_distance, rng)
     two_sided_faces = mesh.face_fields.get("two_sided", np.ones(len(mesh.triangles), dtype=np.uint8)).astype(bool)
-    saturation = max(defects.min_views, defects.view_saturation)
 
     kept: list[SurfaceSample] = []
-    have, draw = 0, int(1.4 * count) + 1000
+    have, draw = 0, min(count, 20_000)  # a pilot round measures how many candidates survive
     for _ in range(MAX_ROUNDS):
         candidates = sampler.sample(draw, rng)
-        views = view_counts(scene, candidates.points, candidates.normals, two_sided_faces[candidates.faces],
-                            cameras, max_view_angle=defects.max_view_angle, saturation=saturation)
-        chance = np.where(views >= defects.min_views, np.minimum(views, saturation) / saturation, 0.0)
-        accepted = rng.random(draw) < chance
+        views, enough = estimated_view_counts(scene, candidates.points, candidates.normals,
+                                              two_sided_faces[candidates.faces], cameras, rng,
+                                              min_views=defects.min_views, max_view_angle=defects.max_view_angle)
+        accepted = rng.random(draw) < reconstruction_chance(views, defects, enough)
         kept.append(candidates.select(accepted))
         have += int(accepted.sum())
         if have >= count:
             break
         rate = max(accepted.mean(), 0.02)
-        draw = int(1.2 * (count - have) / rate) + 1000
+        draw = int(1.05 * (count - have) / rate) + 1000
     else:
         raise ValueError(f"only {have} of {count} sampled points are seen by {defects.min_views} cameras")
     pool = SurfaceSample.concatenate(kept)
     return pool.select(np.sort(rng.choice(have, size=count, replace=False)))
+
+
+def reconstruction_chance(views: np.ndarray, defects: MVSDefects, enough: np.ndarray | None = None) -> np.ndarray:
+    """Probability (N,) that MVS reconstructs a point seen by ``views`` cameras.
+
+    Nothing where fewer than ``min_views`` cameras see it (``enough``, by
+    default ``views >= min_views``); above, it grows in proportion to the
+    views up to ``view_saturation``: the more photos see a patch, the more
+    depth maps agree on it.
+    """
+    enough = views >= defects.min_views if enough is None else enough
+    saturation = max(defects.min_views, defects.view_saturation)
+    return np.where(enough, np.minimum(views, saturation) / saturation, 0.0)

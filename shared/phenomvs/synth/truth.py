@@ -107,7 +107,7 @@ def _leaf_truth(leaf: LeafGeometry, model: PlantModel, mesh: TriangleMesh, areas
     own = (labels == Organ.LEAF) & (instances == leaf.id)
     blades = own & (mesh.face_fields["two_sided"] == 1)
     node_arc = model.stem.node_arcs[leaf.node - 1]
-    stem_tangent = model.stem.axis.tangent_at(node_arc)
+    stem_tangent = model.stem.tangent_at(node_arc)
     chord = leaf.base_chord()
     cosine = chord @ stem_tangent / np.linalg.norm(chord)
     return {

@@ -4,7 +4,13 @@ MVS reconstructs a surface point only where at least two cameras see it
 (triangulation needs two rays), and sees it better the more cameras do. The
 twin places 24 - 60 cameras in rings around and above the plant, as a
 capture turntable or a walk around the bench would, and tests each point's
-line of sight to each camera with Embree (``open3d.t.geometry.RaycastingScene``).
+line of sight to each camera with Embree (``open3d.t.geometry.RaycastingScene``),
+one vectorised batch of rays per camera.
+
+Rays are the cost. :func:`estimated_view_counts` tests each point against a
+third of the cameras to estimate its views (all the density needs) and the
+whole set only for points that might fall short of two, which keeps a
+stage-7 plant at a million points to a few seconds on two cores.
 """
 
 from __future__ import annotations
@@ -47,38 +53,86 @@ def camera_rings(low: np.ndarray, high: np.ndarray, count: int, elevations: tupl
     return centre + reach[:, None] * direction
 
 
-def view_counts(scene: o3d.t.geometry.RaycastingScene, points: np.ndarray, normals: np.ndarray,
-                two_sided: np.ndarray, cameras: np.ndarray, *, max_view_angle: float = 80.0,
-                saturation: int | None = None) -> np.ndarray:
-    """How many cameras (N,) see each surface point.
+def sees(scene: o3d.t.geometry.RaycastingScene, points: np.ndarray, normals: np.ndarray, two_sided: np.ndarray,
+         camera: np.ndarray, max_view_angle: float = 80.0) -> np.ndarray:
+    """Whether one camera (3,) sees each surface point (N,): faces it and has a clear line of sight.
 
     Parameters
     ----------
-    points, normals : (N, 3) surface points and their unit face normals
+    points, normals : (N, 3) float32 surface points and their unit face normals
     two_sided : (N,) bool, the point lies on a zero-thickness surface (a
         blade) that shows both faces; other surfaces are seen from the side
         their normal points to only
-    cameras : (C, 3) camera centres
     max_view_angle : a camera further than this (degrees) from the surface
         normal sees the surface too obliquely to match it
-    saturation : stop counting a point's views at this number (saves the
-        rays that could not change the result)
-
-    One vectorised batch of rays per camera; a point's views are counted
-    only while it is below ``saturation``.
     """
+    to_camera = camera - points
+    facing = np.einsum("ij,ij->i", normals, to_camera) / np.linalg.norm(to_camera, axis=1)
+    faced = np.flatnonzero(np.where(two_sided, np.abs(facing), facing) >= np.cos(np.radians(max_view_angle)))
+    origins = points[faced] + (RAY_OFFSET * np.sign(facing[faced]))[:, None] * normals[faced]
+    rays = np.hstack([origins, camera - origins]).astype(np.float32)
+    # The direction spans origin to camera, so t in (0, 1) is the segment between them.
+    blocked = scene.test_occlusions(o3d.core.Tensor(rays), tnear=0.0, tfar=1.0).numpy()
+    visible = np.zeros(len(points), dtype=bool)
+    visible[faced[~blocked]] = True
+    return visible
+
+
+def view_counts(scene: o3d.t.geometry.RaycastingScene, points: np.ndarray, normals: np.ndarray,
+                two_sided: np.ndarray, cameras: np.ndarray, *, max_view_angle: float = 80.0,
+                saturation: int | None = None, skip: np.ndarray | None = None) -> np.ndarray:
+    """How many cameras (N,) see each surface point (arguments as :func:`sees`; ``cameras`` is (C, 3)).
+
+    ``saturation`` stops counting a point's views at that number (saving
+    the rays that could not change a decision); ``skip`` (C, N) bool, if
+    given, leaves camera c out for the points it marks. One vectorised
+    batch of rays per camera.
+    """
+    points, normals = _as_float32(points), _as_float32(normals)
     counts = np.zeros(len(points), dtype=np.int32)
-    cos_limit = np.cos(np.radians(max_view_angle))
-    points, normals = points.astype(np.float32), normals.astype(np.float32)  # what Embree takes; half the traffic
-    for camera in cameras.astype(np.float32):
-        todo = np.arange(len(points)) if saturation is None else np.flatnonzero(counts < saturation)
-        to_camera = camera - points[todo]
-        facing = np.einsum("ij,ij->i", normals[todo], to_camera) / np.linalg.norm(to_camera, axis=1)
-        faced = np.where(two_sided[todo], np.abs(facing), facing) >= cos_limit
-        todo, facing = todo[faced], facing[faced]
-        origins = points[todo] + (RAY_OFFSET * np.sign(facing, dtype=np.float32))[:, None] * normals[todo]
-        rays = np.hstack([origins, camera - origins])
-        # The direction spans origin to camera, so t in (0, 1) is the segment between them.
-        blocked = scene.test_occlusions(o3d.core.Tensor(rays), tnear=0.0, tfar=1.0).numpy()
-        counts[todo[~blocked]] += 1
+    for index, camera in enumerate(_as_float32(cameras)):
+        todo = np.ones(len(points), dtype=bool) if saturation is None else counts < saturation
+        if skip is not None:
+            todo &= ~skip[index]
+        todo = np.flatnonzero(todo)
+        counts[todo] += sees(scene, points[todo], normals[todo], two_sided[todo], camera, max_view_angle)
     return counts
+
+
+def estimated_view_counts(scene: o3d.t.geometry.RaycastingScene, points: np.ndarray, normals: np.ndarray,
+                          two_sided: np.ndarray, cameras: np.ndarray, rng: np.random.Generator, *,
+                          min_views: int = 2, max_view_angle: float = 80.0,
+                          strata: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Views of each point estimated from a share of the cameras, and the exact test for ``min_views``.
+
+    Each point is tested against one of ``strata`` interleaved subsets of
+    the cameras (every third camera of each ring, for three strata), and its
+    views estimated as hits times cameras over the subset's size: about a
+    third of the rays for a density that only needs to be roughly right.
+    Points with fewer than ``min_views`` hits get the other cameras too,
+    until they reach it, so the reconstruct-or-not decision stays exact.
+
+    Returns
+    -------
+    views : (N,) float, estimated number of cameras that see each point
+    enough : (N,) bool, at least ``min_views`` cameras see it
+    """
+    points, normals = _as_float32(points), _as_float32(normals)
+    stratum = rng.integers(strata, size=len(points))
+    camera_stratum = np.arange(len(cameras)) % strata
+    others = camera_stratum[:, None] != stratum[None, :]  # (C, N): the cameras a point was not tested with
+    hits = view_counts(scene, points, normals, two_sided, cameras, max_view_angle=max_view_angle, skip=others)
+    subset_size = np.bincount(camera_stratum, minlength=strata)[stratum]
+    views = hits * (len(cameras) / subset_size)
+
+    short = np.flatnonzero(hits < min_views)
+    more = view_counts(scene, points[short], normals[short], two_sided[short], cameras,
+                       max_view_angle=max_view_angle, saturation=min_views, skip=~others[:, short])
+    enough = hits >= min_views
+    enough[short] = hits[short] + more >= min_views
+    return views, enough
+
+
+def _as_float32(values: np.ndarray) -> np.ndarray:
+    """Embree works in float32; converting once also halves the memory traffic of each camera's batch."""
+    return np.ascontiguousarray(values, dtype=np.float32)
