@@ -36,25 +36,11 @@ ACCURACY_TRAITS = ("plant_height", "plant_width", "plant_depth", "canopy_area", 
 
 
 def bench_cloud(n_points: int, seed: int = 7):
-    """A stage-7 twin cloud of ``n_points``: sampled up to 1M, beyond that 1M copied with 0.5 mm jitter.
-
-    Sampling several million points with occlusion tests costs minutes and
-    changes nothing the stages see but the count, so larger clouds repeat a
-    1M-point twin with a small jitter.
-    """
-    from phenomvs.cloud import PointCloud
+    """A stage-7 twin (a fruiting plant, ~1.5 m) sampled into ``n_points`` points, and its truth."""
     from phenomvs.synth import make_twin
 
-    base = min(n_points, 1_000_000)
-    twin = make_twin(7, seed=seed, n_points=base)
-    cloud = twin.cloud
-    if n_points > base:
-        rng = np.random.default_rng(seed)
-        reps = int(np.ceil(n_points / base))
-        index = np.tile(np.arange(base), reps)[:n_points]
-        points = cloud.points[index] + rng.normal(0, 5e-4, (n_points, 3))
-        cloud = PointCloud(points, colors=cloud.colors[index], fields={k: v[index] for k, v in cloud.fields.items()})
-    return cloud, twin.truth
+    twin = make_twin(7, seed=seed, n_points=n_points)
+    return twin.cloud, twin.truth
 
 
 # ----------------------------------------------------------- one size, timed
@@ -195,8 +181,9 @@ def markdown(timing_rows: list[dict], acc: dict | None) -> str:
         for row in timing_rows:
             cells = [f"{row['stages'][s]['seconds']:.2f} s / {row['stages'][s]['peak_mib']:.0f} MiB" for s in stages]
             base = row.get("baseline")
+            base_text = "—" if base is None else f"{base['seconds']:.2f} s"
             lines.append(f"| {row['points']:,} | " + " | ".join(cells) + f" | **{row['total_seconds']:.2f} s** | "
-                         f"{row['rss_peak_mib']:.0f} MiB | {'—' if base is None else f'{base['seconds']:.2f} s'} |")
+                         f"{row['rss_peak_mib']:.0f} MiB | {base_text} |")
         lines += ["", "Per stage: seconds / peak of numpy-traced memory. Errors on the benchmark twin (per cent):", "",
                   "| points | height | width | depth | hull volume | baseline height | baseline width |",
                   "|---:|---:|---:|---:|---:|---:|---:|"]

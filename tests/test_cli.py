@@ -97,3 +97,27 @@ def test_all_nan_cloud_is_a_clear_error(tmp_path):
 def test_usage_errors_exit_2():
     assert run("synth", "/tmp/x", "--stage", "9", check=False).returncode == 2
     assert run("bogus", check=False).returncode == 2
+
+
+def test_synth_then_traits_round_trip(tmp_path):
+    out = tmp_path / "twins"
+    listed = run("synth", out, "--plants", "2", "--stage", "3", "--seed", "5", "--points", "60000").stdout.split()
+    assert sorted(p.split("/")[-1] for p in listed) == sorted(
+        f"plant_{i:03d}{suffix}" for i in range(2) for suffix in (".ply", "_mesh.ply", "_truth.json"))
+    truth = json.loads((out / "plant_001_truth.json").read_text())
+    result = json.loads(run("traits", out / "plant_001.ply", "--json").stdout)
+    assert result["plant_height"] == pytest.approx(truth["plant_height"], rel=0.02)
+    assert result["plant_width"] == pytest.approx(truth["plant_width"], rel=0.05)
+    # manual mode: the twin's own labels say which points are plant
+    labelled = json.loads(run("traits", out / "plant_001.ply", "--json", "--labels", "label").stdout)
+    assert labelled["plant_height"] == pytest.approx(truth["plant_height"], rel=0.02)
+
+
+@pytest.mark.slow
+def test_demo_prints_true_against_measured():
+    out = run("demo", "--stages", "3", "--points", "80000").stdout
+    assert out.startswith("stage 3:")
+    for key in ("plant_height", "plant_width", "plant_depth", "plant_volume"):
+        line = next(line for line in out.splitlines() if line.startswith(key))
+        error = float(line.split()[3].rstrip("%"))
+        assert abs(error) < 10, line

@@ -82,7 +82,8 @@ def octree_downsample(cloud: PointCloud, depth: int) -> PointCloud:
     extent = float(np.ptp(cloud.points, axis=0).max()) if len(cloud) else 0.0
     if extent == 0.0:
         return cloud
-    return voxel_downsample(cloud, extent / 2**depth)
+    # A hair over extent / 2**depth, so that the points on the far faces stay in the last cells.
+    return voxel_downsample(cloud, extent / 2**depth * (1.0 + 1e-9))
 
 
 def statistical_outlier_mask(points: np.ndarray, k: int = 16, std_ratio: float = 3.0) -> np.ndarray:

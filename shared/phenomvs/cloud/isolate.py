@@ -96,7 +96,8 @@ def isolate_plant(
         report.notes.append("no point stands above the ground")
         return mask, report
 
-    voxel = options.voxel_size or float(np.clip(1.5 * neighbour_distance(points[index]), 2e-3, 0.02))
+    # The 16th neighbour, not the 1st: fused stereo clouds repeat points, which hides their real gaps.
+    voxel = options.voxel_size or float(np.clip(0.75 * neighbour_distance(points[index], k=16), 2e-3, 0.02))
     report.voxel_size = voxel
     piece_of_point, piece_sizes = _connected_pieces(points[index], voxel)
     report.pieces = len(piece_sizes)
