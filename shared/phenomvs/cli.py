@@ -26,6 +26,12 @@ def main(argv: list[str] | None = None) -> int:
     except PhenoMVSError as exc:
         print(f"phenomvs: error: {exc}", file=sys.stderr)
         return 1
+    except ImportError as exc:
+        if "libusb" not in str(exc):
+            raise
+        print("phenomvs: error: Open3D needs the system library libusb-1.0 "
+              "(Debian/Ubuntu: apt-get install libusb-1.0-0)", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("phenomvs: interrupted", file=sys.stderr)
         return 130

@@ -72,15 +72,21 @@ def min_area_rectangle(xy: np.ndarray) -> Rectangle:
     return Rectangle(float(max(eu, ev)), float(min(eu, ev)), float(np.degrees(long_angle) % 180.0), corners)
 
 
-def convex_hull_volume(points: np.ndarray) -> float:
-    """Volume (m³) of the convex hull of (N, 3) points; 0 for flat or tiny sets."""
+def convex_hull(points: np.ndarray) -> ConvexHull | None:
+    """The 3D convex hull of (N, 3) points, or ``None`` for flat or tiny sets."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(points) < 4:
-        return 0.0
+        return None
     try:
-        return float(ConvexHull(points).volume)
+        return ConvexHull(points)
     except QhullError:  # all points coplanar or collinear
-        return 0.0
+        return None
+
+
+def convex_hull_volume(points: np.ndarray) -> float:
+    """Volume (m³) of the convex hull of (N, 3) points; 0 for flat or tiny sets."""
+    hull = convex_hull(points)
+    return 0.0 if hull is None else float(hull.volume)
 
 
 def oriented_box_extents(points: np.ndarray) -> np.ndarray:

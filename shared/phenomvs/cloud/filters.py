@@ -108,28 +108,35 @@ def remove_statistical_outliers(cloud: PointCloud, k: int = 16, std_ratio: float
     return cloud.select(statistical_outlier_mask(cloud.points, k, std_ratio))
 
 
+def neighbour_distances(points: np.ndarray, k: int, sample: int = 10_000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Distances from a random sample of points to their ``k`` nearest neighbours.
+
+    Returns ``(probe, distance)``: the indices (M,) of the sampled points and
+    their distances (M, k) to the 1st ... ``k``-th neighbour, metres. One
+    KD-tree serves every statistic of spacing a caller needs.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    k = min(k, len(points) - 1)
+    if k < 1:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, max(k, 0)))
+    rng = np.random.default_rng(seed)
+    probe = np.arange(len(points)) if len(points) <= sample else np.sort(rng.choice(len(points), sample, replace=False))
+    distance, _ = cKDTree(points).query(points[probe], k=k + 1)
+    return probe, distance[:, 1:]
+
+
 def median_spacing(points: np.ndarray, sample: int = 20_000, seed: int = 0) -> float:
     """Median distance (m) from a point to its nearest neighbour, on a random sample."""
-    points = np.asarray(points, dtype=np.float64)
-    if len(points) < 2:
-        return 0.0
-    rng = np.random.default_rng(seed)
-    probe = points if len(points) <= sample else points[rng.choice(len(points), sample, replace=False)]
-    distance, _ = cKDTree(points).query(probe, k=2)
-    return float(np.median(distance[:, 1]))
+    _, distance = neighbour_distances(points, 1, sample, seed)
+    return float(np.median(distance[:, 0])) if len(distance) else 0.0
 
 
 def neighbour_distance(points: np.ndarray, k: int = 4, percentile: float = 90.0, sample: int = 10_000, seed: int = 0) -> float:
     """A percentile (m) of the distance from a point to its ``k``-th nearest neighbour.
 
-    With ``k = 4`` and the 90th percentile it is the scale at which nearly
-    every point has a few neighbours: the gap a connectivity test must
-    bridge, whether the cloud is dense multi-view stereo or a sparse scan.
+    It is the scale at which nearly every point has a few neighbours: the gap
+    a connectivity test must bridge, whether the cloud is dense multi-view
+    stereo or a sparse scan.
     """
-    points = np.asarray(points, dtype=np.float64)
-    if len(points) <= k:
-        return 0.0
-    rng = np.random.default_rng(seed)
-    probe = points if len(points) <= sample else points[rng.choice(len(points), sample, replace=False)]
-    distance, _ = cKDTree(points).query(probe, k=k + 1)
-    return float(np.percentile(distance[:, k], percentile))
+    _, distance = neighbour_distances(points, k, sample, seed)
+    return float(np.percentile(distance[:, -1], percentile)) if len(distance) and distance.shape[1] == k else 0.0

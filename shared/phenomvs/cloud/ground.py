@@ -1,13 +1,20 @@
 """The ground plane (soil, pot rim, substrate slab or table) and the gravity frame.
 
 A multi-view-stereo cloud comes in an arbitrary pose. The ground is the one
-plane that the plant stands on: a large, *connected* flat patch (a plane that
-merely cuts through many leaves is not connected), with nothing of the scene
-below it except what stands under its own footprint (pot walls, slab sides,
-table legs), and the plant's stem rising from its interior on the upper side.
-:func:`find_ground` scores every plane that RANSAC peels off the cloud by
-those three facts; :func:`ground_alignment` then gives the rigid transform
-that puts the ground at ``z = 0`` with ``z`` up.
+plane that the plant stands on, and three facts tell it from a leaf or a pot
+wall that is just as flat:
+
+- it is a large *connected* flat patch (RANSAC planes that merely cut
+  through leaves, or the thin ring where a pot wall crosses a plane, are not);
+- nothing of the scene lies below it except what stands under its own
+  footprint (pot walls, slab sides, table legs);
+- over the patch's centre the plant rises, while under it nothing can be
+  seen: soil, a slab or a table top hide what is beneath them. This is also
+  what says which side is up.
+
+:func:`find_ground` peels planes off the cloud with RANSAC, keeps those that
+pass, and takes the largest; :func:`ground_alignment` then gives the rigid
+transform that puts it at ``z = 0`` with ``z`` up.
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from phenomvs.cloud.filters import median_spacing, voxel_downsample_indices
 
@@ -57,7 +65,7 @@ class GroundOptions:
     """
 
     work_points: int = 60_000
-    max_planes: int = 6
+    max_planes: int = 10
     ransac_iterations: int = 600
     threshold: float | None = None
     min_patch_fraction: float = 0.01
@@ -71,22 +79,31 @@ class GroundOptions:
 
 
 def fit_plane_ransac(
-    points: np.ndarray, threshold: float, iterations: int = 600, rng: np.random.Generator | None = None
+    points: np.ndarray,
+    threshold: float,
+    iterations: int = 600,
+    rng: np.random.Generator | None = None,
+    score_points: int = 8_000,
 ) -> tuple[np.ndarray, float, np.ndarray]:
     """The plane with most points within ``threshold`` metres, refined by least squares.
 
     Returns ``(normal (3,), offset, inlier mask (N,))``; the normal's sign is
-    arbitrary. Candidate planes are scored in vectorised batches.
+    arbitrary. Candidate planes come from triplets of neighbouring points
+    (:func:`_local_triplets`) and are scored in vectorised batches, on a random
+    subset of ``score_points`` (the ranking of planes by support is the same
+    on a few thousand points as on all of them).
     """
     points = np.asarray(points, dtype=np.float64)
     if len(points) < 3:
         raise ValueError("a plane needs at least three points")
     rng = rng or np.random.default_rng(0)
+    scored = points if len(points) <= score_points else points[rng.choice(len(points), score_points, replace=False)]
+    tree = cKDTree(points)
     best_count, best_plane = -1, None
     batch = 128
     for start in range(0, iterations, batch):
         size = min(batch, iterations - start)
-        triplets = points[rng.integers(0, len(points), size=(size, 3))]
+        triplets = points[_local_triplets(tree, len(points), size, rng)]
         normals = np.cross(triplets[:, 1] - triplets[:, 0], triplets[:, 2] - triplets[:, 0])
         length = np.linalg.norm(normals, axis=1)
         valid = length > 1e-12
@@ -94,7 +111,7 @@ def fit_plane_ransac(
             continue
         normals = normals[valid] / length[valid, None]
         offsets = -np.einsum("ij,ij->i", normals, triplets[valid, 0])
-        counts = (np.abs(points @ normals.T + offsets) < threshold).sum(axis=0)
+        counts = (np.abs(scored @ normals.T + offsets) < threshold).sum(axis=0)
         best = int(np.argmax(counts))
         if counts[best] > best_count:
             best_count, best_plane = int(counts[best]), (normals[best], offsets[best])
@@ -104,6 +121,19 @@ def fit_plane_ransac(
     inliers = np.abs(points @ normal + offset) < threshold
     normal, offset = fit_plane_lstsq(points[inliers])
     return normal, offset, np.abs(points @ normal + offset) < threshold
+
+
+def _local_triplets(tree: cKDTree, n: int, count: int, rng: np.random.Generator, k: int = 48) -> np.ndarray:
+    """Indices (count, 3) of point triplets, each a random point and two of its ``k`` nearest.
+
+    Three points drawn from the whole cloud all land on the soil with the
+    cube of its share of the points (1 in 2000 when the soil is 8 % of a big
+    plant's cloud); drawn from one neighbourhood, with its share itself.
+    """
+    anchors = rng.integers(0, n, size=count)
+    _, neighbours = tree.query(tree.data[anchors], k=min(k + 1, n))
+    pick = rng.integers(1, neighbours.shape[1], size=(count, 2))
+    return np.column_stack([anchors, np.take_along_axis(neighbours, pick, axis=1)])
 
 
 def fit_plane_lstsq(points: np.ndarray) -> tuple[np.ndarray, float]:
@@ -153,12 +183,13 @@ class _Footprint:
         mask = ndimage.binary_dilation(self.mask, iterations=grow_cells) if grow_cells > 0 else self.mask
         return self._hits(points, mask)
 
-    def centre_contains(self, points: np.ndarray, depth: float = 0.4) -> np.ndarray:
+    def centre_contains(self, points: np.ndarray, depth: float = 0.6) -> np.ndarray:
         """Mask (N,) of points whose projection falls on the patch's centre.
 
         The centre is where the distance to the patch's edge is at least
-        ``depth`` times its largest value: the middle 60 % of a pot's soil
-        disk, the middle strip of a slab. Pot walls and rims stand outside it.
+        ``depth`` times its largest value: the middle 40 % of a pot's soil
+        disk (in radius), the middle strip of a slab. Pot walls and rims, even
+        the lower walls of a tapering pot, stand outside it.
         """
         inset = ndimage.distance_transform_edt(np.pad(self.mask, 1))[1:-1, 1:-1]
         return self._hits(points, inset >= depth * inset.max())
@@ -303,15 +334,19 @@ def _peel_planes(points, threshold, cell, options, rng):
         if inliers.sum() < 3:
             return
         footprint = _largest_patch(remaining[inliers], normal, cell)
-        patch_points = remaining[inliers][footprint.patch]
         # Refit on the patch's inner part (the rings where a pot wall or rim cross the plane tilt it),
-        # choosing the inliers anew each round: a band clipped by a tilted plane keeps its tilt.
+        # choosing the inliers anew each round from a band that narrows: a tilted plane's own band
+        # holds only a strip of the soil, and a strip cannot correct the tilt across it.
         inner = footprint.centre_contains(remaining, depth=0.25)
-        for _ in range(3):
-            fit_points = remaining[inner & (np.abs(remaining @ normal + offset) < threshold)]
+        for band in (4.0, 2.0, 1.0):
+            fit_points = remaining[inner & (np.abs(remaining @ normal + offset) < band * threshold)]
             if len(fit_points) < 50:
                 break
             normal, offset = fit_plane_robust(fit_points)
+        # The refined plane's own inliers and patch: RANSAC's tilted band may have held half the soil.
+        inliers = np.abs(remaining @ normal + offset) < threshold
+        footprint = _largest_patch(remaining[inliers], normal, cell)
+        patch_points = remaining[inliers][footprint.patch]
         yield _Candidate(normal, offset, footprint, patch_points)
         remaining = remaining[~inliers]
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from phenomvs.geometry import convex_hull_volume, min_area_rectangle
+from phenomvs.geometry import convex_hull, min_area_rectangle
 
 
 def plant_traits(points: np.ndarray, ground_found: bool = True) -> dict[str, float | None]:
@@ -25,7 +25,9 @@ def plant_traits(points: np.ndarray, ground_found: bool = True) -> dict[str, flo
         raise ValueError("plant_traits needs at least one point")
     base = 0.0 if ground_found else float(points[:, 2].min())
     height = max(float(points[:, 2].max()) - base, 0.0)
-    rectangle = min_area_rectangle(points[:, :2])
+    hull = convex_hull(points)
+    # The ground projection's hull is spanned by the 3D hull's vertices: a few hundred, not millions.
+    rectangle = min_area_rectangle(points[hull.vertices, :2] if hull is not None else points[:, :2])
     width, depth = rectangle.width, rectangle.depth
     return {
         "plant_height": height,
@@ -34,6 +36,6 @@ def plant_traits(points: np.ndarray, ground_found: bool = True) -> dict[str, flo
         "canopy_area": width * depth,
         "primary_ratio": height / width if width > 0 else None,
         "secondary_ratio": height / depth if depth > 0 else None,
-        "plant_volume": convex_hull_volume(points),
+        "plant_volume": float(hull.volume) if hull is not None else 0.0,
         "bbox_volume": height * width * depth,
     }

@@ -55,6 +55,15 @@ def narrow(path: Path, name: str, values: np.ndarray, fmt: str) -> np.ndarray:
     return values
 
 
+def add_field(fields: dict[str, np.ndarray], name: str, values: np.ndarray) -> None:
+    """``values`` as the field ``name``; an array of k columns as the fields ``name_0`` ... ``name_{k-1}``."""
+    if values.ndim == 2:
+        for k in range(values.shape[1]):
+            fields[f"{name}_{k}"] = np.ascontiguousarray(values[:, k])
+    else:
+        fields[name] = values
+
+
 # -------------------------------------------------------- error text
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phenomvs.cloud.formats.common import NORMAL_ALIASES, NORMAL_NAMES, colors_to_unit, narrow, one_line, sniff
+from phenomvs.cloud.formats.common import NORMAL_ALIASES, NORMAL_NAMES, add_field, colors_to_unit, narrow, one_line, sniff
 from phenomvs.cloud.pointcloud import PointCloud
 from phenomvs.errors import CloudFormatError
 
@@ -93,12 +93,7 @@ def read_las(path: Path) -> PointCloud:
             extra = [name for name in extra if name.lower() not in triple]
             break
     for name in extra:
-        values = np.array(las[name])
-        if values.ndim == 2:
-            for k in range(values.shape[1]):
-                fields[f"{name}_{k}"] = np.ascontiguousarray(values[:, k])
-        else:
-            fields[name] = values
+        add_field(fields, name, np.array(las[name]))
     return PointCloud(points, colors=colors, normals=normals, fields=fields)
 
 

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phenomvs.cloud.formats.common import (COLOR_NAMES, colors_to_uint8, colors_to_unit, coord_dtype, narrow,
+from phenomvs.cloud.formats.common import (COLOR_NAMES, add_field, colors_to_uint8, colors_to_unit, coord_dtype, narrow,
                                            parse_numbers, sniff, text_format, write_rows)
 from phenomvs.cloud.formats.lzf import lzf_decompress
 from phenomvs.cloud.pointcloud import PointCloud
@@ -249,13 +249,8 @@ def _pcd_cloud(path: Path, names: list[str], counts: list[int], columns: dict[st
                 used.update(triple)
                 break
     for name, values in columns.items():
-        if name in used or name.startswith("_pad"):
-            continue
-        if values.ndim == 2:
-            for k in range(values.shape[1]):
-                fields[f"{name}_{k}"] = np.ascontiguousarray(values[:, k])
-        else:
-            fields[name] = values
+        if name not in used and not name.startswith("_pad"):
+            add_field(fields, name, values)
     return PointCloud(points, colors=colors, normals=normals, fields=fields)
 
 

@@ -6,16 +6,16 @@ Reading
     the file, except for the common ASCII case, an ASCII PLY whose only
     element holding rows is ``vertex`` with scalar properties: that block is
     parsed by ``np.loadtxt`` (plyfile goes through Python line by line,
-    some 10 s per million points). Whatever that parse does not take as
+    over 10 s per million points). Whatever that parse does not take as
     plyfile would (a malformed row, a blank line, more rows than the header
     says) goes back to plyfile, so every error reads as it does from plyfile;
     a file cut at the end of a line is reported by the fast path itself.
 Writing
     x y z as float32 (float64 beyond 1 km from the origin), nx ny nz float32,
     red green blue uchar, then the fields (bool as uchar, 64-bit integers
-    narrowed to 32 bits, refused when they do not fit). ASCII data is written
-    as plyfile writes it (``%.18g``, integers exactly), though row by row in
-    chunks rather than one ``np.savetxt`` call a row.
+    narrowed to 32 bits, refused when they do not fit). ASCII data is the
+    bytes plyfile writes (``%.18g``, integers exactly), formatted a chunk of
+    rows at a time instead of by one ``np.savetxt`` call a row.
 """
 
 from __future__ import annotations
@@ -70,11 +70,12 @@ def read_ply(path: Path) -> PointCloud:
 def _read_ascii_vertices(path: Path) -> np.ndarray | None:
     """The vertex rows of an ASCII point-cloud PLY, by ``np.loadtxt``; None where plyfile must read the file.
 
-    The rows are taken only when every line after the header is one well-formed
-    row and there are no more of them than the header says: then plyfile would
-    read the same values (it parses each token by the property's numpy type, as
-    ``np.loadtxt`` does). Fewer rows is a file cut short, said as plyfile's
-    early end-of-file is.
+    The rows are taken only when every line up to the last row is one
+    well-formed row (blank lines after it are fine: plyfile stops at the
+    header's count) and there are no more rows than the header says: then
+    plyfile would read the same values (it parses each token by the
+    property's numpy type, as ``np.loadtxt`` does). Fewer rows is a file cut
+    short at a line end, said as plyfile's early end-of-file is.
     """
     parse_header = getattr(plyfile.PlyData, "_parse_header", None)  # plyfile 1.x; without it plyfile reads all
     if parse_header is None:
@@ -98,18 +99,21 @@ def _read_ascii_vertices(path: Path) -> np.ndarray | None:
         body = handle.read()
     if not body.isascii():
         return None  # plyfile decodes the data as ASCII
-    lines = body.count(b"\n") + (1 if body and not body.endswith(b"\n") else 0)
+    data = body.rstrip()  # blank lines after the last row are no rows (plyfile stops at the header's count)
+    lines = data.count(b"\n") + 1 if data else 0
     rows = np.empty(0, dtype=dtype)
     if lines:
         try:
             with warnings.catch_warnings():
-                warnings.simplefilter("error")  # "input contained no data" (blank lines only), deprecated parses
-                rows = np.loadtxt(io.BytesIO(body), dtype=dtype, comments=None, ndmin=1)
+                warnings.simplefilter("error")  # e.g. a deprecated way of parsing a number
+                rows = np.loadtxt(io.BytesIO(data), dtype=dtype, comments=None, ndmin=1)
         except Exception:
             return None
     if len(rows) != lines or len(rows) > element.count:
-        return None  # blank lines, or rows beyond the header's count: plyfile and the size check judge them
+        return None  # blank lines between rows, or more rows than the header says: plyfile and the size check judge them
     if len(rows) < element.count:
+        if (body and not data) or body[len(data):].lstrip(b" \t\x0b\x0c") not in (b"", b"\n", b"\r\n", b"\r"):
+            return None  # plyfile takes a blank line after the last row for a row, and says so
         raise CloudFormatError(f"{path}: truncated: expected {element.count} vertices, file ends after {len(rows)}")
     return rows
 
