@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup run test test-fast bench clean
+.PHONY: setup run test test-fast lint bench clean
 
 $(STAMP): pyproject.toml constraints.txt scripts/system-deps.sh
 	scripts/system-deps.sh
@@ -20,7 +20,12 @@ run: setup
 
 ## All tests (slow end-to-end ones included).
 test: setup
+	$(VENV)/bin/ruff check shared tests bench
 	$(PY) -m pytest
+
+## Static checks: undefined and unused names, import order.
+lint: setup
+	$(VENV)/bin/ruff check shared tests bench
 
 ## Everything but the slow tests.
 test-fast: setup

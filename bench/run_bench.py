@@ -128,7 +128,6 @@ def baseline_traits(cloud) -> dict:
 
 def accuracy(plants: int, stages: list[int], n_points: int, with_baseline: bool) -> dict:
     """R² and MAPE per trait over a cohort of twins: ``plants`` plants followed over ``stages``."""
-    from phenomvs.evaluate import mape, r2
     from phenomvs.pipeline import measure_plant
     from phenomvs.synth import make_twin
 

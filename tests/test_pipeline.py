@@ -5,9 +5,9 @@ import pytest
 
 from phenomvs.cloud import PointCloud
 from phenomvs.errors import EmptyCloudError, PhenoMVSError
+from phenomvs.geometry import min_area_rectangle
 from phenomvs.pipeline import STAGES, MeasureOptions, measure_plant
 from phenomvs.traits import TRAIT_KEYS
-from phenomvs.geometry import min_area_rectangle
 from scenes import apply, potted_plant, random_pose
 
 

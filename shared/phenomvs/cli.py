@@ -10,7 +10,6 @@ Bad input ends in a one-line ``phenomvs: error: ...`` and exit status 1.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 

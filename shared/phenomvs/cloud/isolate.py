@@ -17,7 +17,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
@@ -32,12 +31,12 @@ class IsolationOptions:
 
     ``clearance``: least height above the ground of a plant point (``None``:
     from the ground's roughness and the point spacing); ``voxel_size``: the
-    connectivity voxel (``None``: from the point spacing); ``attach_distance``:
-    a detached piece this close to the core is plant; ``far_distance``: without
-    a ground, only pieces further than this from the rest are dropped;
-    ``min_piece_fraction``:
-    smaller pieces (relative to the core) are noise; ``rim_height``: pieces
-    wholly below this may be pot or tray.
+    connectivity voxel (``None``: from the gaps between points);
+    ``attach_distance``: a detached piece this close to the core is plant;
+    ``far_distance``: without a ground, only pieces further than this from
+    the rest are dropped; ``min_piece_fraction``: smaller pieces (relative to
+    the core) are specks; ``rim_height``: pieces wholly below this may be pot
+    or tray.
     """
 
     clearance: float | None = None

@@ -26,7 +26,15 @@ from pathlib import Path
 
 import numpy as np
 
-from phenomvs.cloud.formats.common import NORMAL_ALIASES, NORMAL_NAMES, add_field, colors_to_unit, narrow, one_line, sniff
+from phenomvs.cloud.formats.common import (
+    NORMAL_ALIASES,
+    NORMAL_NAMES,
+    add_field,
+    colors_to_unit,
+    narrow,
+    one_line,
+    sniff,
+)
 from phenomvs.cloud.pointcloud import PointCloud
 from phenomvs.errors import CloudFormatError
 

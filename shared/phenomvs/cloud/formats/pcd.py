@@ -30,8 +30,18 @@ from pathlib import Path
 
 import numpy as np
 
-from phenomvs.cloud.formats.common import (COLOR_NAMES, add_field, colors_to_uint8, colors_to_unit, coord_dtype, narrow,
-                                           parse_numbers, sniff, text_format, write_rows)
+from phenomvs.cloud.formats.common import (
+    COLOR_NAMES,
+    add_field,
+    colors_to_uint8,
+    colors_to_unit,
+    coord_dtype,
+    narrow,
+    parse_numbers,
+    sniff,
+    text_format,
+    write_rows,
+)
 from phenomvs.cloud.formats.lzf import lzf_decompress
 from phenomvs.cloud.pointcloud import PointCloud
 from phenomvs.errors import CloudFormatError

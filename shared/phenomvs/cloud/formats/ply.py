@@ -28,12 +28,20 @@ from pathlib import Path
 import numpy as np
 import plyfile
 
-from phenomvs.cloud.formats.common import (COLOR_NAMES, NORMAL_NAMES, colors_to_uint8, colors_to_unit, coord_dtype, narrow,
-                                           one_line, sniff, write_rows)
+from phenomvs.cloud.formats.common import (
+    COLOR_NAMES,
+    NORMAL_NAMES,
+    colors_to_uint8,
+    colors_to_unit,
+    coord_dtype,
+    narrow,
+    one_line,
+    sniff,
+    write_rows,
+)
 from phenomvs.cloud.mesh import TriangleMesh
 from phenomvs.cloud.pointcloud import PointCloud
 from phenomvs.errors import CloudFormatError
-
 
 # ------------------------------------------------------------------ reading
 

@@ -39,8 +39,19 @@ from pathlib import Path
 
 import numpy as np
 
-from phenomvs.cloud.formats.common import (COLOR_NAMES, NORMAL_ALIASES, NORMAL_NAMES, colors_to_uint8, is_number, narrow,
-                                           parse_numbers, sniff, split, text_format, write_rows)
+from phenomvs.cloud.formats.common import (
+    COLOR_NAMES,
+    NORMAL_ALIASES,
+    NORMAL_NAMES,
+    colors_to_uint8,
+    is_number,
+    narrow,
+    parse_numbers,
+    sniff,
+    split,
+    text_format,
+    write_rows,
+)
 from phenomvs.cloud.pointcloud import PointCloud
 from phenomvs.errors import CloudFormatError
 
