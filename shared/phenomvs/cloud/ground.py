@@ -355,9 +355,10 @@ def _orient(candidate, points, plant, up, scale: _Scale) -> np.ndarray | None:
     """The candidate's normal, signed to point into the plant's side, or ``None`` if it is no ground.
 
     The user's ``up`` or plant labels decide when given. Otherwise the
-    stem must be seen rising from the patch's centre: just above soil, a
-    slab or a table something stands, while just under them nothing can be
-    seen. A leaf has no such asymmetry, so it is rejected here.
+    plant must be seen over the patch's centre and (almost) nothing under
+    it: soil, a slab or a table top hide what is beneath them, while the stem
+    rises above. A leaf has the plant on both sides, a pot wall nothing on
+    either, so both are rejected here.
     """
     normal = candidate.normal
     height = points @ normal + candidate.offset
