@@ -5,7 +5,9 @@
 
 Writes bench/results/<section>.json and prints Markdown tables for
 docs/benchmarks.md. Each cloud size runs in its own process so that its
-peak RSS is its own. The baseline, run on the same clouds in the same run,
+peak RSS is that size's alone (it includes making the twin). Stage times are
+taken under tracemalloc, which costs a little time, to give each stage's
+peak of numpy memory. The baseline, run on the same clouds in the same run,
 is what a plain Open3D script does: the largest RANSAC plane is the ground,
 oriented toward the majority of points, and the largest DBSCAN cluster
 above it is the plant.
@@ -144,6 +146,7 @@ def accuracy(plants: int, stages: list[int], n_points: int, with_baseline: bool)
             seconds.append(time.perf_counter() - start)
             baseline = baseline_traits(twin.cloud) if with_baseline else {}
             failures["ours"] += result["ground"] is None
+            failures["baseline"] += with_baseline and not baseline
             for key in ACCURACY_TRAITS:
                 true[key].append(twin.truth[key])
                 ours[key].append(result[key])
@@ -156,7 +159,8 @@ def accuracy(plants: int, stages: list[int], n_points: int, with_baseline: bool)
             row["baseline"] = _stats(t, np.array(base[key], float))
         table[key] = row
     return {"plants": plants, "stages": stages, "points": n_points, "twins": plants * len(stages),
-            "no_ground": failures["ours"], "seconds_per_twin": float(np.mean(seconds)), "traits": table}
+            "no_ground": failures["ours"], "baseline_failed": failures["baseline"],
+            "seconds_per_twin": float(np.mean(seconds)), "traits": table}
 
 
 def _stats(true: np.ndarray, computed: np.ndarray) -> dict:
@@ -195,12 +199,12 @@ def markdown(timing_rows: list[dict], acc: dict | None) -> str:
         lines += ["", f"Accuracy over {acc['twins']} twins ({acc['plants']} plants x stages {acc['stages']}, "
                       f"{acc['points']:,} points each, random poses, no hints; ground missed {acc['no_ground']} times; "
                       f"{acc['seconds_per_twin']:.2f} s a twin):", "",
-                  "| trait | R² | MAPE | baseline R² | baseline MAPE |", "|---|---:|---:|---:|---:|"]
+                  "| trait | R² | MAPE | N | baseline R² | baseline MAPE | baseline N |", "|---|---:|---:|---:|---:|---:|---:|"]
         for key, row in acc["traits"].items():
             ours, base = row["ours"], row.get("baseline", {})
             f = lambda v, p: "—" if v is None else f"{v:.{p}f}"  # noqa: E731
-            lines.append(f"| {key} | {f(ours['r2'], 4)} | {f(ours['mape'], 2)} % | {f(base.get('r2'), 3)} | "
-                         f"{f(base.get('mape'), 1)} % |")
+            lines.append(f"| {key} | {f(ours['r2'], 4)} | {f(ours['mape'], 2)} % | {ours['n']} | "
+                         f"{f(base.get('r2'), 3)} | {f(base.get('mape'), 1)} % | {base.get('n', '—')} |")
     return "\n".join(lines)
 
 

@@ -5,7 +5,9 @@
 set -euo pipefail
 
 missing=()
-ldconfig -p 2>/dev/null | grep -q 'libusb-1\.0\.so\.0' || missing+=(libusb-1.0-0)
+# Captured first: `ldconfig -p | grep -q` fails under pipefail when grep stops reading early.
+libraries=$(ldconfig -p 2>/dev/null || /sbin/ldconfig -p 2>/dev/null || true)
+grep 'libusb-1\.0\.so\.0' <<<"$libraries" >/dev/null || missing+=(libusb-1.0-0)
 
 [ ${#missing[@]} -eq 0 ] && exit 0
 

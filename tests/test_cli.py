@@ -121,3 +121,10 @@ def test_demo_prints_true_against_measured():
         line = next(line for line in out.splitlines() if line.startswith(key))
         error = float(line.split()[3].rstrip("%"))
         assert abs(error) < 10, line
+
+
+def test_out_onto_a_file_is_a_one_line_error(scene_ply, tmp_path):
+    blocker = tmp_path / "taken"
+    blocker.write_text("")
+    proc = run("traits", scene_ply[0], "--out", blocker, check=False)
+    assert proc.returncode == 1 and proc.stderr.startswith("phenomvs: error:") and "Traceback" not in proc.stderr

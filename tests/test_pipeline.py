@@ -108,3 +108,34 @@ def test_progress_callback_sees_every_stage():
     measure_plant(cloud, progress=lambda stage, done: seen.append((stage, done)))
     assert [s for s, _ in seen] == list(STAGES)
     assert seen[-1][1] == 1.0
+
+
+def test_millimetre_cloud_is_refused_with_advice():
+    cloud, _ = _scene_cloud(12)
+    with pytest.raises(PhenoMVSError, match="expects one plant in metres.*divide by 1000"):
+        measure_plant(PointCloud(cloud.points * 1000.0))
+
+
+def test_gross_outlier_dropped_with_warning():
+    cloud, _ = _scene_cloud(13)
+    points = np.vstack([cloud.points, [[1e4, 1e4, 1e4]]])
+    m = measure_plant(PointCloud(points))
+    assert any("far from the rest" in w for w in m.result["quality"]["warnings"])
+    assert m.result["plant_height"] == pytest.approx(TRUE["plant_height"], rel=0.02)
+
+
+@pytest.mark.parametrize("shape", ["line", "point"])
+def test_degenerate_clouds_give_a_clear_result_not_a_crash(shape):
+    rng = np.random.default_rng(0)
+    points = np.zeros((100, 3)) if shape == "point" else np.outer(rng.uniform(0, 1, 100), [0.1, 0.2, 0.9])
+    m = measure_plant(PointCloud(points))
+    assert m.result["ground"] is None
+    assert m.result["plant_volume"] is None
+    assert any(w.startswith("plant_volume: the plant's points are flat") for w in m.result["quality"]["warnings"])
+
+
+def test_all_background_labels_say_so():
+    cloud, _ = _scene_cloud(14)
+    cloud.fields["label"][:] = 0
+    with pytest.raises(PhenoMVSError, match="field 'label' marks 0 plant points"):
+        measure_plant(cloud, MeasureOptions(labels_field="label"))

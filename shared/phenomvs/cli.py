@@ -25,6 +25,9 @@ def main(argv: list[str] | None = None) -> int:
     except PhenoMVSError as exc:
         print(f"phenomvs: error: {exc}", file=sys.stderr)
         return 1
+    except OSError as exc:  # cannot write --out, a folder where a file should be ...
+        print(f"phenomvs: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
     except ImportError as exc:
         if "libusb" not in str(exc):
             raise

@@ -15,7 +15,3 @@ class CloudFormatError(PhenoMVSError):
 
 class EmptyCloudError(PhenoMVSError):
     """A cloud holds no usable (finite) points, or too few for the task."""
-
-
-class GroundNotFoundError(PhenoMVSError):
-    """No ground plane could be found where one was required."""

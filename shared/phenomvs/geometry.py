@@ -41,7 +41,7 @@ def min_area_rectangle(xy: np.ndarray) -> Rectangle:
     hull, so only the hull's edge directions are tried. Degenerate inputs
     (one point, collinear points) give a zero-depth rectangle.
     """
-    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    xy = _points(xy, 2)
     if len(xy) == 0:
         raise ValueError("min_area_rectangle needs at least one point")
     hull = _hull_2d(xy)
@@ -74,7 +74,7 @@ def min_area_rectangle(xy: np.ndarray) -> Rectangle:
 
 def convex_hull(points: np.ndarray) -> ConvexHull | None:
     """The 3D convex hull of (N, 3) points, or ``None`` for flat or tiny sets."""
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    points = _points(points, 3)
     if len(points) < 4:
         return None
     try:
@@ -97,7 +97,7 @@ def oriented_box_extents(points: np.ndarray) -> np.ndarray:
     of least volume; for the thin, curved surfaces of leaves this is within
     a few per cent of the exact minimum-volume box.
     """
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    points = _points(points, 3)
     if len(points) < 2:
         return np.zeros(3)
     centred = points - points.mean(axis=0)
@@ -115,6 +115,16 @@ def oriented_box_extents(points: np.ndarray) -> np.ndarray:
         if volume < best_volume:
             best_volume, best_extents = volume, extents
     return np.sort(best_extents)[::-1]
+
+
+def _points(values, dimension: int) -> np.ndarray:
+    """``values`` as an (N, dimension) float array; any other shape is an error, not a reshape."""
+    values = np.asarray(values, dtype=np.float64)
+    if values.size == 0:
+        return values.reshape(0, dimension)
+    if values.ndim != 2 or values.shape[1] != dimension:
+        raise ValueError(f"expected an (N, {dimension}) array of points, got shape {values.shape}")
+    return values
 
 
 def _hull_2d(xy: np.ndarray) -> np.ndarray:

@@ -7,6 +7,10 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from phenomvs.cloud.pointcloud import PointCloud
+from phenomvs.errors import PhenoMVSError
+
+#: Largest extent (m) of the bulk of a cloud that can hold one plant and its pot.
+MAX_SCENE_EXTENT = 20.0
 
 
 def drop_non_finite(cloud: PointCloud) -> tuple[PointCloud, int]:
@@ -14,6 +18,40 @@ def drop_non_finite(cloud: PointCloud) -> tuple[PointCloud, int]:
     finite = cloud.finite_mask()
     dropped = int(len(cloud) - finite.sum())
     return (cloud if dropped == 0 else cloud.select(finite)), dropped
+
+
+def bulk_extent(points: np.ndarray) -> np.ndarray:
+    """Extent (3,) in metres of the middle 99 % of the points along each axis."""
+    low, high = np.percentile(points, [0.5, 99.5], axis=0)
+    return high - low
+
+
+def drop_far_points(cloud: PointCloud, factor: float = 10.0, floor: float = 5.0) -> tuple[PointCloud, int]:
+    """The cloud without gross outliers, and how many went.
+
+    A point is gross when it lies further from the median point than
+    ``factor`` times the bulk's extent (and at least ``floor`` metres):
+    a stray depth of kilometres, which would make every grid huge.
+    """
+    if len(cloud) == 0:
+        return cloud, 0
+    reach = max(floor, factor * float(bulk_extent(cloud.points).max()))
+    near = np.abs(cloud.points - np.median(cloud.points, axis=0)).max(axis=1) <= reach
+    dropped = int(len(cloud) - near.sum())
+    return (cloud if dropped == 0 else cloud.select(near)), dropped
+
+
+def check_metric(cloud: PointCloud) -> None:
+    """Raise :class:`PhenoMVSError` when the cloud cannot be one plant in metres.
+
+    A cloud in millimetres (or a whole greenhouse) spans tens of metres or
+    more; the stages' tolerances are in metres and would be meaningless.
+    """
+    extent = float(bulk_extent(cloud.points).max()) if len(cloud) else 0.0
+    if extent > MAX_SCENE_EXTENT:
+        raise PhenoMVSError(
+            f"the cloud spans {extent:.4g} units (99 % of its points); PhenoMVS expects one plant in metres "
+            f"(under {MAX_SCENE_EXTENT:g} m): scale it to metres (a cloud in mm: divide by 1000) or crop it")
 
 
 def voxel_downsample_indices(points: np.ndarray, voxel_size: float) -> np.ndarray:
@@ -54,6 +92,9 @@ def voxel_keys(points: np.ndarray, voxel_size: float, origin: np.ndarray | None 
     ``origin`` defaults to the points' minimum corner, so keys start at 0.
     """
     origin = points.min(axis=0) if origin is None else np.asarray(origin, dtype=np.float64)
+    span = (points.max(axis=0) - origin) / voxel_size + 1
+    if np.prod(span) >= 2.0**60:  # linear voxel ids would overflow int64
+        raise ValueError(f"the points span {np.ptp(points, axis=0).max():.3g} m: too far for voxels of {voxel_size:.3g} m")
     keys = np.floor((points - origin) / voxel_size).astype(np.int64)
     return keys, keys.max(axis=0) + 1
 

@@ -56,12 +56,16 @@ class GroundOptions:
     """Settings of :func:`find_ground`; the defaults suit plants of 2 cm to 2 m.
 
     ``work_points`` bounds the size of the downsampled copy searched;
-    ``max_planes`` is how many planes RANSAC peels off; ``threshold`` is
-    the RANSAC inlier distance (m), ``None`` to derive it from the point
-    spacing; ``max_tilt_deg`` is how far the ground may lean from a given
-    ``up``; ``min_area`` (m²) is the least area of a ground patch: smaller
-    flat patches are leaves (a seedling's cotyledon is a flat patch with the
-    plant to one side of it), even in a seedling tray.
+    ``max_planes`` is how many planes RANSAC peels off, each from
+    ``ransac_iterations`` hypotheses; ``threshold`` is the RANSAC inlier
+    distance (m), ``None`` to derive it from the point spacing;
+    ``min_patch_fraction`` is the least share of the searched points on a
+    ground patch; ``min_area`` (m²) is the least area of a ground patch:
+    smaller flat patches are leaves (a seedling's cotyledon is a flat patch
+    with the plant to one side of it), even in a seedling tray;
+    ``max_below_fraction`` is the largest share of the scene allowed below
+    the plane beside its footprint; ``max_tilt_deg`` is how far the ground
+    may lean from a given ``up``; ``seed`` makes the search repeatable.
     """
 
     work_points: int = 60_000
@@ -263,8 +267,8 @@ def find_ground(
     rng = np.random.default_rng(options.seed)
     work, work_plant = _working_set(points, plant, options)
     search = work if work_plant is None else work[~work_plant]
-    if len(search) < 50:
-        return None
+    if len(search) < 50 or np.linalg.matrix_rank(search - search.mean(axis=0), tol=1e-9) < 3:
+        return None  # too few points, or all on one line or plane: nothing stands on anything
     spacing = max(median_spacing(work, sample=5_000), 1e-5)
     threshold = options.threshold or float(np.clip(2.0 * spacing, 5e-4, 0.01))
     cell = float(np.clip(3.0 * spacing, 1e-3, 0.03))

@@ -158,10 +158,15 @@ def _pieces_to_keep(points, colors, piece_of_point, piece_sizes, voxel, ground_f
     n_pieces = len(piece_sizes)
     furniture = np.zeros(n_pieces, dtype=bool)
     if ground_found:
-        for piece in np.flatnonzero(piece_sizes >= 10):
-            members = piece_of_point == piece
-            if points[members, 2].max() < options.rim_height:
-                furniture[piece] = _is_ring(points[members]) or _is_not_green(colors, members)
+        top = np.full(n_pieces, -np.inf)
+        np.maximum.at(top, piece_of_point, points[:, 2])
+        low = np.flatnonzero((piece_sizes >= 10) & (top < options.rim_height))
+        # Points grouped by piece once, so that each low piece costs its own size, not the cloud's.
+        order = np.argsort(piece_of_point, kind="stable")
+        starts = np.concatenate([[0], np.cumsum(piece_sizes)])
+        for piece in low:
+            members = order[starts[piece]:starts[piece + 1]]
+            furniture[piece] = _is_ring(points[members]) or _is_not_green(colors, members)
     sizes = np.where(furniture, 0, piece_sizes)
     if sizes.max() == 0:  # everything looks like furniture: a tiny plant; trust size alone
         furniture[:] = False
@@ -219,9 +224,8 @@ def _linked_to(core: int, eligible: np.ndarray, points, piece_of_point, distance
 
 def _thin(points: np.ndarray, piece: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     """One point per voxel and piece, with its piece id."""
-    keys, shape = voxel_keys(points, voxel)
-    linear = np.ravel_multi_index(keys.T, shape) * (piece.max() + 1) + piece
-    _, first = np.unique(linear, return_index=True)
+    keys, _ = voxel_keys(points, voxel)
+    _, first = np.unique(np.column_stack([keys, piece]), axis=0, return_index=True)
     return points[first], piece[first]
 
 

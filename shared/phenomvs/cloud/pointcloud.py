@@ -28,13 +28,13 @@ class PointCloud:
     fields: dict[str, np.ndarray] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self.points = np.ascontiguousarray(self.points, dtype=np.float64).reshape(-1, 3)
+        self.points = _rows_of_three("points", self.points, np.float64)
         n = len(self.points)
         if self.colors is not None:
-            self.colors = np.ascontiguousarray(self.colors, dtype=np.float32).reshape(-1, 3)
+            self.colors = _rows_of_three("colors", self.colors, np.float32)
             _check_length("colors", self.colors, n)
         if self.normals is not None:
-            self.normals = np.ascontiguousarray(self.normals, dtype=np.float32).reshape(-1, 3)
+            self.normals = _rows_of_three("normals", self.normals, np.float32)
             _check_length("normals", self.normals, n)
         for name, values in self.fields.items():
             values = np.asarray(values).reshape(-1)
@@ -72,6 +72,15 @@ class PointCloud:
     def finite_mask(self) -> np.ndarray:
         """Boolean mask (N,) of points whose three coordinates are finite."""
         return np.isfinite(self.points).all(axis=1)
+
+
+def _rows_of_three(name: str, values, dtype) -> np.ndarray:
+    values = np.ascontiguousarray(values, dtype=dtype)
+    if values.size == 0:
+        return values.reshape(0, 3)
+    if values.ndim != 2 or values.shape[1] != 3:
+        raise ValueError(f"{name} must be an (N, 3) array, got shape {values.shape}")
+    return values
 
 
 def _check_length(name: str, values: np.ndarray, n: int) -> None:

@@ -14,7 +14,7 @@ from typing import Callable
 
 import numpy as np
 
-from phenomvs.cloud.filters import drop_non_finite
+from phenomvs.cloud.filters import check_metric, drop_far_points, drop_non_finite
 from phenomvs.cloud.ground import GroundOptions, GroundPlane, find_ground, ground_alignment, up_alignment
 from phenomvs.cloud.isolate import IsolationOptions, IsolationReport, isolate_plant
 from phenomvs.cloud.pointcloud import PointCloud
@@ -86,6 +86,10 @@ def measure_plant(cloud: PointCloud, options: MeasureOptions = MeasureOptions(),
         warnings.append(f"dropped {non_finite} points with NaN or infinite coordinates")
     if len(cloud) < MIN_PLANT_POINTS:
         raise EmptyCloudError(f"the cloud has {len(cloud)} finite points; at least {MIN_PLANT_POINTS} are needed")
+    cloud, far = drop_far_points(cloud)
+    if far:
+        warnings.append(f"dropped {far} points lying far from the rest of the cloud")
+    check_metric(cloud)
     labelled_plant = _labelled_plant(cloud, options.labels_field)
     up = None if options.up is None else _unit(options.up)
     finish("clean")
@@ -114,7 +118,12 @@ def measure_plant(cloud: PointCloud, options: MeasureOptions = MeasureOptions(),
             ground_rms=0.0 if ground is None else ground.inlier_rms, options=options.isolation,
         )
     if is_plant.sum() < MIN_PLANT_POINTS:
-        raise PhenoMVSError(f"no plant found: {int(is_plant.sum())} points stand above the ground")
+        found = int(is_plant.sum())
+        if labelled_plant is not None:
+            raise PhenoMVSError(f"field {options.labels_field!r} marks {found} plant points (codes > 0); "
+                                f"at least {MIN_PLANT_POINTS} are needed")
+        where = "stand above the ground" if ground is not None else "hang together"
+        raise PhenoMVSError(f"no plant found: {found} points {where}")
     plant = aligned.select(is_plant)
     if ground is None:  # TRAITS.md: without ground, z = 0 is the lowest plant point
         lift = np.eye(4)
@@ -139,6 +148,7 @@ def measure_plant(cloud: PointCloud, options: MeasureOptions = MeasureOptions(),
             "pot_or_tray": isolation.ground_furniture,
             "voxel_size": round(isolation.voxel_size, 6),
         }
+        result["quality"]["warnings"].extend(f"isolate: {note}" for note in isolation.notes)
     finish("traits")
     return PlantMeasurement(result, plant, transform, ground, isolation, timings)
 
