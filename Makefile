@@ -34,6 +34,7 @@ test-fast: setup
 ## Time, memory and accuracy; writes bench/results/*.json and prints tables for docs/benchmarks.md.
 bench: setup
 	$(PY) bench/run_bench.py
+	$(PY) bench/bench_skeleton.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info shared/*.egg-info
