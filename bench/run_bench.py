@@ -31,7 +31,8 @@ import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ACCURACY_TRAITS = ("plant_height", "plant_width", "plant_depth", "canopy_area", "primary_ratio",
-                   "secondary_ratio", "plant_volume", "bbox_volume")
+                   "secondary_ratio", "plant_volume", "bbox_volume", "stem_length", "node_number",
+                   "internode_length_mean", "leaf_number", "total_leaf_area", "fruit_count")
 
 
 # ------------------------------------------------------------------ clouds
@@ -149,8 +150,8 @@ def accuracy(plants: int, stages: list[int], n_points: int, with_baseline: bool)
             failures["baseline"] += with_baseline and not baseline
             for key in ACCURACY_TRAITS:
                 true[key].append(twin.truth[key])
-                ours[key].append(result[key])
-                base[key].append(baseline.get(key, np.nan))
+                ours[key].append(np.nan if result[key] is None else result[key])
+                base[key].append(np.nan if baseline.get(key) is None else baseline[key])
     table = {}
     for key in ACCURACY_TRAITS:
         t = np.array(true[key], float)
@@ -164,12 +165,14 @@ def accuracy(plants: int, stages: list[int], n_points: int, with_baseline: bool)
 
 
 def _stats(true: np.ndarray, computed: np.ndarray) -> dict:
-    from phenomvs.evaluate import mape, r2
+    """R², MAPE (over the non-zero truths) and N of the pairs the method gave a value for."""
+    from phenomvs.evaluate import trait_stats
 
-    ok = np.isfinite(computed)
-    if not ok.any():
-        return {"r2": None, "mape": None, "n": 0}
-    return {"r2": r2(true[ok], computed[ok]), "mape": mape(true[ok], computed[ok]), "n": int(ok.sum())}
+    stats = trait_stats(true, computed)
+    none = lambda v: None if v is None or not np.isfinite(v) else float(v)  # noqa: E731
+    nonzero = true != 0
+    mape = trait_stats(true[nonzero], computed[nonzero]).mape if nonzero.any() else None
+    return {"r2": none(stats.r2), "mape": none(mape), "n": int(stats.n)}
 
 
 # ------------------------------------------------------------------ report

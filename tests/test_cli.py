@@ -33,8 +33,9 @@ def test_traits_json(scene_ply):
     result = json.loads(run("traits", path, "--json").stdout)
     assert result["schema"] == "phenomvs.traits/1"
     assert result["plant_height"] == pytest.approx(0.5, rel=0.02)
-    assert result["stem_length"] is None
-    assert any(w.startswith("stem_length:") for w in result["quality"]["warnings"])
+    assert result["fruits"] is None  # per-fruit traits are not measured yet: null, with the reason
+    assert any(w.startswith("fruits:") for w in result["quality"]["warnings"])
+    assert result["leaf_number"] == 4  # the scene's stem carries four leaf plates
 
 
 def test_traits_table_is_readable(scene_ply):

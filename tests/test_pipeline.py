@@ -139,3 +139,37 @@ def test_all_background_labels_say_so():
     cloud.fields["label"][:] = 0
     with pytest.raises(PhenoMVSError, match="field 'label' marks 0 plant points"):
         measure_plant(cloud, MeasureOptions(labels_field="label"))
+
+
+@pytest.mark.slow
+def test_organ_traits_end_to_end_on_a_twin():
+    """The whole pipeline, segmentation included, on one mid-season twin in a random pose."""
+    from phenomvs.synth import make_twin
+
+    twin = make_twin(4, seed=21, n_points=150_000)
+    m = measure_plant(twin.cloud)
+    truth, result = twin.truth, m.result
+    assert list(m.timings) == list(STAGES)
+    assert abs(result["node_number"] - truth["node_number"]) <= 1
+    assert result["leaf_number"] == len(result["leaves"])
+    assert result["stem_length"] == pytest.approx(truth["stem_length"], rel=0.05)
+    assert result["total_leaf_area"] == pytest.approx(truth["total_leaf_area"], rel=0.15)
+    assert len(result["internode_lengths"]) == result["node_number"] - 1
+    assert set(np.unique(m.plant.fields["label"])) <= {1, 2, 3, 5}
+    # nodes lie on the plant, bottom up
+    assert np.all(np.diff(m.stem.nodes[:, 2]) > 0)
+
+
+def test_organs_can_be_skipped():
+    cloud, _ = _scene_cloud(15)
+    m = measure_plant(cloud, MeasureOptions(organs=False))
+    assert m.stem is None and m.result["node_number"] is None
+    assert "instance" not in m.plant.fields  # not segmented (the scene carries its own "label")
+
+
+def test_user_labels_without_instances_get_instances():
+    cloud, _ = _scene_cloud(16)  # labels: 0 ground/pot, 1 stem, 2 leaf (four plates), no instance field
+    m = measure_plant(cloud, MeasureOptions(labels_field="label"))
+    leaf = m.plant.fields["label"] == 2
+    assert sorted(np.unique(m.plant.fields["instance"][leaf])) == [1, 2, 3, 4]
+    assert m.result["leaf_number"] == 4 and m.result["node_number"] == 4

@@ -72,7 +72,8 @@ def trait_table(result: dict) -> str:
     quality = result.get("quality", {})
     ground = result.get("ground")
     lines = [table(rows, ["trait", "value", "unit"], right=[1]), "",
-             f"ground: {'not found' if ground is None else ground}",
+             "ground: not found" if ground is None else
+             f"ground: normal {ground['normal']}, offset {ground['offset']} m (in the input frame)",
              f"plant points: {quality.get('points')}"]
     warnings = quality.get("warnings", [])
     pending = [w for w in warnings if w.endswith("(not measured yet)")]

@@ -160,6 +160,20 @@ def write_mesh(path: str | Path, mesh: TriangleMesh, *, binary: bool = True) -> 
     return path
 
 
+def write_lines(path: str | Path, vertices, edges) -> Path:
+    """Write line segments as PLY: (V, 3) vertices and an ``edge`` element of (E, 2) index pairs.
+
+    Viewers such as CloudCompare and MeshLab draw the edges; it is how a
+    skeleton is written beside its cloud.
+    """
+    path = Path(path)
+    if path.suffix.lower() != ".ply":
+        raise CloudFormatError(f"{path}: line segments are written as .ply")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ply.write_lines(path, vertices, edges)
+    return path
+
+
 def read_mesh(path: str | Path) -> TriangleMesh:
     """Read a triangle mesh PLY written by :func:`write_mesh` (or any triangle PLY)."""
     return ply.read_mesh(Path(path))

@@ -1,9 +1,12 @@
-"""From a metric plant cloud in any pose to its trait result: clean, ground, isolate, traits.
+"""From a metric plant cloud in any pose to its trait result.
 
-Each stage is a plain function of arrays; :func:`measure_plant` runs them in
-order, times them and reports progress through an optional callback
-``progress(stage_name, fraction_done)``. Later stages (segmentation,
-skeleton, nodes, leaves, fruit) slot in after ``isolate``.
+Stages, each a plain function of arrays: ``clean`` (non-finite and far-off
+points, a metric check) → ``ground`` (the plane and the gravity frame) →
+``isolate`` (the plant alone) → ``segment`` (stem, leaf and fruit labels
+and instances: automatic, or the user's) → ``stem`` (skeleton, nodes,
+internodes, diameters) → ``leaves`` (per-leaf traits) → ``traits`` (the
+result object). :func:`measure_plant` runs them in order, times them and
+reports progress through an optional callback ``progress(stage, fraction)``.
 """
 
 from __future__ import annotations
@@ -14,20 +17,27 @@ from typing import Callable
 
 import numpy as np
 
-from phenomvs.cloud.filters import check_metric, drop_far_points, drop_non_finite
+from phenomvs.cloud.filters import check_metric, drop_far_points, drop_non_finite, voxel_downsample_indices
 from phenomvs.cloud.ground import GroundOptions, GroundPlane, find_ground, ground_alignment, up_alignment
 from phenomvs.cloud.isolate import IsolationOptions, IsolationReport, isolate_plant
 from phenomvs.cloud.pointcloud import PointCloud
 from phenomvs.errors import EmptyCloudError, PhenoMVSError
-from phenomvs.labels import plant_mask
+from phenomvs.labels import INSTANCE_FIELD, LABEL_FIELD, Organ, plant_mask
+from phenomvs.segment import SegmentOptions, segment_plant
+from phenomvs.segment.instances import instances_from_labels
+from phenomvs.traits.leaves import fruit_count, leaf_traits
 from phenomvs.traits.plant import plant_traits
 from phenomvs.traits.result import build_result
+from phenomvs.traits.stem import StemResult, stem_traits
 
 #: The stages of :func:`measure_plant`, in order, named by what they produce.
-STAGES = ("clean", "ground", "isolate", "traits")
+STAGES = ("clean", "ground", "isolate", "segment", "stem", "leaves", "traits")
 
 #: Fewest plant points worth measuring.
 MIN_PLANT_POINTS = 10
+
+#: Most points the organ stages (stem, leaves) work on.
+ORGAN_POINTS = 60_000
 
 Progress = Callable[[str, float], None]
 
@@ -38,14 +48,20 @@ class MeasureOptions:
 
     ``up``: the gravity direction's opposite in the input frame, or ``None``
     to find it from the ground; ``labels_field``: a per-point field of
-    organ classes (:mod:`phenomvs.labels`) that says which points are plant,
-    replacing automatic isolation.
+    organ classes (:mod:`phenomvs.labels`) that says which points are plant
+    and which organ, replacing automatic isolation and segmentation (leaf
+    and fruit instances come from the ``instance`` field when the cloud has
+    one); ``organs``: run the organ stages (segment, stem, leaves), or stop
+    at plant-level traits; ``skeleton_method``: see :mod:`phenomvs.skeleton`.
     """
 
     up: tuple[float, float, float] | None = None
     labels_field: str | None = None
+    organs: bool = True
+    skeleton_method: str = "levelset"
     ground: GroundOptions = GroundOptions()
     isolation: IsolationOptions = IsolationOptions()
+    segment: SegmentOptions = SegmentOptions()
 
 
 @dataclass
@@ -53,8 +69,10 @@ class PlantMeasurement:
     """What :func:`measure_plant` gives back.
 
     ``result`` is the TRAITS.md result object; ``plant`` the plant's points
-    in the gravity frame; ``transform`` the 4x4 map from the input frame to
-    that frame; ``timings`` seconds per stage.
+    in the gravity frame, with ``label`` and ``instance`` fields once
+    segmented; ``transform`` the 4x4 map from the input frame to that frame;
+    ``stem`` the main stem (axis, nodes, skeleton) when measured;
+    ``timings`` seconds per stage.
     """
 
     result: dict
@@ -62,6 +80,7 @@ class PlantMeasurement:
     transform: np.ndarray
     ground: GroundPlane | None
     isolation: IsolationReport | None
+    stem: StemResult | None = None
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -131,8 +150,20 @@ def measure_plant(cloud: PointCloud, options: MeasureOptions = MeasureOptions(),
         plant, transform = plant.transformed(lift), lift @ transform
     finish("isolate")
 
+    # segment, stem, leaves
+    organ_traits: dict = {}
+    stem = None
+    if options.organs:
+        plant = _segment(plant, labelled_plant is not None, options)
+        finish("segment")
+        stem, organ_traits = _organ_traits(plant, options, warnings, finish)
+    else:
+        for stage in ("segment", "stem", "leaves"):
+            finish(stage)
+
     # traits
     traits = plant_traits(plant.points, ground_found=ground is not None)
+    traits.update(organ_traits)
     result = build_result(
         traits,
         ground=None if ground is None else ground.as_dict(),
@@ -150,7 +181,60 @@ def measure_plant(cloud: PointCloud, options: MeasureOptions = MeasureOptions(),
         }
         result["quality"]["warnings"].extend(f"isolate: {note}" for note in isolation.notes)
     finish("traits")
-    return PlantMeasurement(result, plant, transform, ground, isolation, timings)
+    return PlantMeasurement(result, plant, transform, ground, isolation, stem, timings)
+
+
+def _segment(plant: PointCloud, labelled: bool, options: MeasureOptions) -> PointCloud:
+    """The plant with per-point ``label`` and ``instance``: the user's, or the automatic segmentation's."""
+    fields = dict(plant.fields)
+    if labelled:
+        label = np.asarray(fields[options.labels_field]).astype(np.int32)
+        instance = fields.get(INSTANCE_FIELD)
+        if instance is None or options.labels_field == INSTANCE_FIELD:
+            instance = instances_from_labels(plant.points, label)
+        fields[LABEL_FIELD], fields[INSTANCE_FIELD] = label, np.asarray(instance).astype(np.int32)
+    else:
+        segmentation = segment_plant(plant.points, plant.colors, options.segment)
+        fields[LABEL_FIELD], fields[INSTANCE_FIELD] = segmentation.label, segmentation.instance
+    return PointCloud(plant.points, colors=plant.colors, normals=plant.normals, fields=fields)
+
+
+def _organ_traits(plant: PointCloud, options: MeasureOptions, warnings: list[str], finish) -> tuple[StemResult | None, dict]:
+    """Stem and leaf traits of a segmented plant, and fruit_count; what cannot be measured gets a reason.
+
+    Organs are measured on at most ``ORGAN_POINTS`` points, thinned on a
+    voxel grid: a few points per square centimetre of leaf are plenty, and
+    the leaf-area meshing costs grow with the count.
+    """
+    thin = plant
+    if len(plant) > ORGAN_POINTS:
+        voxel = 0.001
+        index = voxel_downsample_indices(plant.points, voxel)
+        while len(index) > ORGAN_POINTS:
+            voxel *= 1.25
+            index = voxel_downsample_indices(plant.points, voxel)
+        thin = plant.select(index)
+    label, instance = thin.fields[LABEL_FIELD], thin.fields[INSTANCE_FIELD]
+    stem = stem_traits(thin.points, label, instance, skeleton_method=options.skeleton_method)
+    warnings.extend(f"stem: {w}" for w in stem.warnings)
+    traits: dict = {"fruit_count": fruit_count(label, instance)}
+    if stem.node_number > 0:
+        traits.update({key: getattr(stem, key) for key in
+                       ("node_number", "internode_lengths", "internode_length_mean", "stem_length", "stem_diameters")})
+    else:
+        reason = "; ".join(stem.warnings) or "no node found on the main stem"
+        for key in ("node_number", "internode_lengths", "internode_length_mean", "stem_length", "stem_diameters"):
+            traits[f"_{key}_reason"] = reason
+    finish("stem")
+    if (label == Organ.LEAF).any():
+        leaves = leaf_traits(thin.points, label, instance, stem)
+        warnings.extend(f"leaves: {w}" for w in leaves.pop("warnings"))
+        traits.update(leaves)
+    else:
+        for key in ("leaf_number", "leaves", "total_leaf_area", "phyllotaxy_angles"):
+            traits[f"_{key}_reason"] = "no leaf points"
+    finish("leaves")
+    return stem, traits
 
 
 def _labelled_plant(cloud: PointCloud, field_name: str | None) -> np.ndarray | None:

@@ -259,3 +259,16 @@ def _write_elements(path: Path, elements: list[tuple[str, np.ndarray]], *, binar
                     columns.append(values)
             formats = ["%d" if values.dtype.kind in "iu" else "%.18g" for values in columns]
             write_rows(handle, columns, formats, " ")
+
+
+def write_lines(path: Path, vertices: np.ndarray, edges: np.ndarray) -> None:
+    """Binary PLY of (V, 3) vertices and an ``edge`` element (vertex1, vertex2)."""
+    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    vertex = np.empty(len(vertices), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
+    for i, axis in enumerate("xyz"):
+        vertex[axis] = vertices[:, i]
+    edge = np.empty(len(edges), dtype=[("vertex1", "i4"), ("vertex2", "i4")])
+    edge["vertex1"], edge["vertex2"] = edges[:, 0], edges[:, 1]
+    elements = [plyfile.PlyElement.describe(vertex, "vertex"), plyfile.PlyElement.describe(edge, "edge")]
+    plyfile.PlyData(elements).write(str(path))

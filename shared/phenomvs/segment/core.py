@@ -1,0 +1,301 @@
+"""Stem, leaf and fruit segmentation of an isolated, upright plant cloud."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.spatial import cKDTree
+
+from phenomvs.cloud.filters import median_spacing, voxel_downsample_indices
+from phenomvs.labels import Organ
+from phenomvs.segment.features import colour_features, pca_features, sphere_fit
+from phenomvs.segment.stem import fit_stem, stem_path
+
+
+@dataclass(frozen=True)
+class SegmentOptions:
+    """Settings of :func:`segment_plant` (lengths in metres)."""
+
+    max_points: int = 40_000  #: points analysed; the rest take their nearest analysed point's labels
+    voxel_size: float | None = None  #: analysis voxel; default 1.5x the median spacing (grown to fit max_points)
+    noise: float = 0.001  #: surface noise of the cloud, widens the stem tube
+    min_leaf_points: int = 30  #: smaller pieces join the leaf they touch most
+    fruit_diameter: tuple[float, float] = (0.015, 0.09)  #: fruit size range
+    fruit_rms: float = 0.15  #: sphere-fit RMS residual / radius below which a blob is round
+    use_colour: bool = True  #: red/orange colour as a hint for fruit
+    keep_peduncle: bool = True  #: label the stalks of fruit-bearing branches PEDUNCLE (5), else STEM
+
+
+@dataclass
+class Segmentation:
+    """Per-point organ labels.
+
+    ``label`` (N,) int32 :class:`~phenomvs.labels.Organ` codes; ``instance``
+    (N,) int32: leaves 1.. bottom-up by the height of their insertion on the
+    main stem, fruits 1.. bottom-up; 0 for stem and peduncle points.
+    ``stem_axis`` (Q, 3) and ``stem_radius`` (Q,) describe the fitted main
+    stem; ``leaf_insertions`` (L, 3) is where leaf i+1 joins it.
+    """
+
+    label: np.ndarray
+    instance: np.ndarray
+    stem_axis: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    stem_radius: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    leaf_insertions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+    @property
+    def n_leaves(self) -> int:
+        m = self.label == Organ.LEAF
+        return int(self.instance[m].max()) if m.any() else 0
+
+    @property
+    def n_fruits(self) -> int:
+        m = self.label == Organ.FRUIT
+        return int(self.instance[m].max()) if m.any() else 0
+
+
+def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions()) -> Segmentation:
+    """Label an isolated plant's points (N, 3; metres, z up, ground z = 0) as stem, leaf or fruit.
+
+    1. Analyse a voxel-thinned subset (at most ``options.max_points``).
+    2. Main stem: base-to-apex path of a level-set skeleton (heaviest branch
+       at each junction), refitted as a tube of local radius; points in the
+       tube are STEM.
+    3. Leaves: the rest, split by where it joins the stem: each non-stem
+       point goes to the insertion it is geodesically nearest (graph of the
+       non-stem points); an insertion is a cluster of points touching the
+       tube. Leaves are numbered by insertion height.
+    4. Fruit: compact round blobs (sphere fit, diameter in ``fruit_diameter``),
+       redness as a supporting hint; a branch that carries fruit is a truss,
+       its non-fruit points are PEDUNCLE (or STEM, see ``keep_peduncle``).
+    5. Every point takes the labels of its nearest analysed point.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3), got {pts.shape}")
+    n = len(pts)
+    if n == 0:
+        raise ValueError("no points to segment")
+    if not np.isfinite(pts).all():
+        raise ValueError("points must be finite")
+    cols = None
+    if colors is not None:
+        cols = np.asarray(colors, dtype=np.float64)
+        if cols.shape != (n, 3):
+            raise ValueError(f"colors must be (N, 3) like points, got {cols.shape}")
+        if cols.max(initial=0.0) > 1.0 + 1e-9:
+            cols = cols / 255.0
+    if n < 10:
+        return Segmentation(label=np.full(n, int(Organ.STEM), np.int32), instance=np.zeros(n, np.int32))
+
+    # 1. analysis subset
+    spacing = median_spacing(pts)
+    vox = options.voxel_size or max(1.5 * spacing, 1e-4)
+    idx = voxel_downsample_indices(pts, vox)
+    while len(idx) > options.max_points:
+        vox *= 1.25
+        idx = voxel_downsample_indices(pts, vox)
+    q = pts[idx]
+    qc = None if cols is None else cols[idx]
+    m = len(q)
+    tree = cKDTree(q)
+
+    # 2. stem
+    path = stem_path(q)
+    axis, radius, stem = fit_stem(q, path, vox, options.noise)
+    label = np.full(m, int(Organ.LEAF), dtype=np.int64)
+    label[stem] = int(Organ.STEM)
+    instance = np.zeros(m, dtype=np.int32)
+
+    # 3. branches (leaves and trusses) by insertion
+    graph = _graph(q, tree)
+    region, insert_h, insert_pt = _branches(q, graph, stem, axis, radius, vox, options)
+
+    # 4. fruit
+    fruit_id = _fruits(q, qc, stem, tree, vox, options)
+    is_fruit = fruit_id > 0
+    # branches carrying fruit are trusses
+    n_reg = int(region.max()) + 1 if (region >= 0).any() else 0
+    truss = np.zeros(max(n_reg, 1), dtype=bool)
+    if n_reg and is_fruit.any():
+        reg_f = np.bincount(region[is_fruit & (region >= 0)], minlength=n_reg)
+        reg_n = np.bincount(region[region >= 0], minlength=n_reg)
+        truss[: n_reg] = reg_f > 0.25 * reg_n
+    leafy = (region >= 0) & ~truss[np.maximum(region, 0)] & ~is_fruit
+    ped = (region >= 0) & truss[np.maximum(region, 0)] & ~is_fruit
+    label[ped] = int(Organ.PEDUNCLE if options.keep_peduncle else Organ.STEM)
+    label[is_fruit] = int(Organ.FRUIT)
+    instance[is_fruit] = fruit_id[is_fruit]
+    # number leaves by insertion height
+    leaf_regions = np.unique(region[leafy])
+    order = leaf_regions[np.argsort(insert_h[leaf_regions], kind="stable")]
+    new_id = np.zeros(max(n_reg, 1), dtype=np.int32)
+    new_id[order] = np.arange(1, len(order) + 1)
+    label[leafy] = int(Organ.LEAF)
+    instance[leafy] = new_id[region[leafy]]
+
+    # 5. all points
+    if m == n:
+        full_l, full_i = label, instance
+    else:
+        _, near = tree.query(pts)
+        full_l, full_i = label[near], instance[near]
+    return Segmentation(
+        label=full_l.astype(np.int32), instance=full_i.astype(np.int32), stem_axis=axis, stem_radius=radius,
+        leaf_insertions=insert_pt[order] if len(order) else np.zeros((0, 3)),
+    )
+
+
+def _graph(q: np.ndarray, tree: cKDTree, k: int = 8) -> csr_matrix:
+    dist, nb = tree.query(q, k=k + 1)
+    dist, nb = dist[:, 1:], nb[:, 1:]
+    cap = 3.0 * float(np.median(dist[:, 0]))
+    cap = max(cap, float(np.median(dist[:, -1])))
+    ok = dist < cap
+    rows = np.broadcast_to(np.arange(len(q))[:, None], nb.shape)[ok]
+    g = coo_matrix((np.maximum(dist[ok], 1e-12), (rows, nb[ok])), shape=(len(q), len(q))).tocsr()
+    return g.maximum(g.T).tocsr()
+
+
+def _branches(q, graph, stem, axis, radius, vox, options):
+    """Region id (M,) of each non-stem point (-1 for stem), and each region's insertion height and point."""
+    m = len(q)
+    rest = np.flatnonzero(~stem)
+    region = np.full(m, -1, dtype=np.int64)
+    if not len(rest):
+        return region, np.zeros(0), np.zeros((0, 3))
+    atree = cKDTree(axis)
+    d_ax, near_ax = atree.query(q[rest])
+    touch = d_ax < radius[near_ax] * 1.35 + 3.0 * max(vox, options.noise)
+    sub = graph[rest][:, rest].tocsr()
+    seeds = np.flatnonzero(touch)
+    if not len(seeds):
+        seeds = np.array([int(np.argmin(q[rest, 2]))])
+    # insertion clusters: seeds joined within the seed set
+    ss = sub[seeds][:, seeds]
+    nc, cl = connected_components(ss, directed=False)
+    # one cluster = one insertion; clusters too small are noise
+    dist, _, src = dijkstra(sub, directed=False, indices=seeds, min_only=True, return_predecessors=True)
+    reach = np.isfinite(dist)
+    seed_of = np.full(len(rest), -1)
+    seed_of[seeds] = np.arange(len(seeds))
+    reg = np.full(len(rest), -1, dtype=np.int64)
+    reg[reach] = cl[seed_of[src[reach]]]
+    # unreachable pieces: by connected component, take the nearest reached point's region
+    if (~reach).any() and reach.any():
+        t = cKDTree(q[rest][reach])
+        _, j = t.query(q[rest][~reach])
+        reg[~reach] = reg[reach][j]
+    elif not reach.any():
+        reg[:] = 0
+    # merge small regions into the region they share most edges with
+    size = np.bincount(reg, minlength=nc)
+    g = sub.tocoo()
+    for _ in range(3):
+        small = (size > 0) & (size < options.min_leaf_points)
+        if not small.any():
+            break
+        a, b = reg[g.row], reg[g.col]
+        cross = (a != b) & small[a]
+        if not cross.any():
+            break
+        links = coo_matrix((np.ones(int(cross.sum())), (a[cross], b[cross])), shape=(nc, nc)).tocsr().tocoo()
+        best = np.full(nc, -1)
+        o = np.lexsort((-links.data, links.row))
+        first = o[np.r_[True, links.row[o[1:]] != links.row[o[:-1]]]]
+        best[links.row[first]] = links.col[first]
+        move = small & (best >= 0)
+        mapping = np.arange(nc)
+        mapping[move] = best[move]
+        reg = mapping[reg]
+        size = np.bincount(reg, minlength=nc)
+    # pieces still small (isolated points): the region of the nearest point in a big one
+    small = size[reg] < max(options.min_leaf_points, 1)
+    if small.any() and (~small).any():
+        _, j = cKDTree(q[rest][~small]).query(q[rest][small])
+        reg[small] = reg[~small][j]
+    # one leaf touching the tube in two nearby places: regions in contact whose insertions are close
+    _, reg = np.unique(reg, return_inverse=True)
+    nr = int(reg.max()) + 1
+    sreg = reg[seeds]
+    cnt = np.bincount(sreg, minlength=nr).astype(np.float64)
+    ins = np.column_stack([np.bincount(sreg, weights=q[rest][seeds, a], minlength=nr) for a in range(3)])
+    ins = ins / np.maximum(cnt, 1)[:, None]
+    a, b = reg[g.row], reg[g.col]
+    cross = a < b
+    if cross.any():
+        links = coo_matrix((np.ones(int(cross.sum())), (a[cross], b[cross])), shape=(nr, nr)).tocsr().tocoo()
+        close = 2.0 * float(np.median(radius)) + 2.0 * vox
+        parent = np.arange(nr)
+
+        def find(x: int) -> int:
+            while parent[x] != x:
+                parent[x] = parent[parent[x]]
+                x = parent[x]
+            return x
+
+        for r1, r2, w in zip(links.row, links.col, links.data):
+            if w >= 3 and cnt[r1] and cnt[r2] and np.linalg.norm(ins[r1] - ins[r2]) < close:
+                parent[find(r1)] = find(r2)
+        reg = np.array([find(x) for x in range(nr)])[reg]
+    _, reg = np.unique(reg, return_inverse=True)
+    nr = int(reg.max()) + 1
+    # insertion: mean of each region's seeds
+    sreg = reg[seeds]
+    cnt = np.bincount(sreg, minlength=nr).astype(np.float64)
+    ins = np.column_stack([np.bincount(sreg, weights=q[rest][seeds, a], minlength=nr) for a in range(3)])
+    ins = ins / np.maximum(cnt, 1)[:, None]
+    # regions without seeds (after merging they all have some); fall back to their lowest point
+    for r in np.flatnonzero(cnt == 0):
+        pts_r = q[rest][reg == r]
+        ins[r] = pts_r[np.argmin(pts_r[:, 2])]
+    region[rest] = reg
+    return region, ins[:, 2], ins
+
+
+def _fruits(q, qc, stem, tree, vox, options) -> np.ndarray:
+    """Fruit id (M,) per analysed point (0 none), numbered bottom-up."""
+    m = len(q)
+    out = np.zeros(m, dtype=np.int32)
+    dmin, dmax = options.fruit_diameter
+    k = int(np.clip((0.5 * dmin / vox) ** 2 * 3, 16, 60))
+    f = pca_features(q, k, tree)
+    col = colour_features(qc if options.use_colour else None, m)
+    cand = ~stem & ((f["scattering"] > 0.05) | (col["redness"] > 0.55))
+    idx = np.flatnonzero(cand)
+    if len(idx) < 10:
+        return out
+    sub = _graph(q[idx], cKDTree(q[idx]))
+    nc, cl = connected_components(sub, directed=False)
+    found = []
+    for c in range(nc):
+        mem = idx[cl == c]
+        if len(mem) < 10:
+            continue
+        ext = np.ptp(q[mem], axis=0).max()
+        if ext < 0.6 * dmin or ext > 1.3 * dmax:
+            continue
+        centre, r, rms = sphere_fit(q[mem])
+        if not (0.5 * dmin <= r <= 0.5 * dmax) or rms > options.fruit_rms * r:
+            continue
+        # A fruit is seen from all round: its points' directions from the centre cancel out;
+        # a curled leaf is a cap (mean direction long). Red colour relaxes the test.
+        u = (q[mem] - centre) / max(r, 1e-9)
+        spread = float(np.linalg.norm(u.mean(axis=0)))
+        red = float(np.median(col["redness"][mem])) > 0.55
+        if spread > (0.6 if red else 0.35):
+            continue
+        found.append((centre, r))
+    if not found:
+        return out
+    found.sort(key=lambda cr: cr[0][2])
+    best = np.full(m, np.inf)
+    for i, (centre, r) in enumerate(found, start=1):
+        d = np.abs(np.linalg.norm(q - centre, axis=1) - r)
+        on = ~stem & (d < 0.25 * r + 2 * options.noise) & (d < best)
+        out[on] = i
+        best[on] = d[on]
+    return out

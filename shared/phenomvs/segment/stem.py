@@ -1,0 +1,182 @@
+"""The main stem: a base-to-apex path through the plant's skeleton, refitted as a tube of varying radius."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse.csgraph import breadth_first_order
+from scipy.spatial import cKDTree
+
+from phenomvs.skeleton import Skeleton, skeletonize
+
+
+def stem_path(points: np.ndarray) -> np.ndarray:
+    """Polyline (P, 3) of the main stem, base first, from a level-set skeleton of the whole plant.
+
+    From the root the walk follows, at every junction, the branch that carries
+    the most skeleton length above it: the main stem bears every higher leaf,
+    so its subtree outweighs any leaf's (the longest path would end in a leaf).
+    """
+    sk = skeletonize(points, method="levelset")
+    root = sk.root if sk.root is not None else sk.lowest_node()
+    return sk.nodes[_heaviest_walk(sk, root)]
+
+
+def _heaviest_walk(sk: Skeleton, root: int, share: float = 0.35, look: int = 4) -> np.ndarray:
+    adj = sk.adjacency()
+    order, pred = breadth_first_order(adj, root, directed=False, return_predecessors=True)
+    length = np.zeros(sk.n_nodes)
+    has = pred >= 0
+    length[has] = np.linalg.norm(sk.nodes[has] - sk.nodes[pred[has]], axis=1)
+    weight = length.copy()
+    for v in order[::-1]:  # children before parents
+        if pred[v] >= 0:
+            weight[pred[v]] += weight[v]
+    children: list[list[int]] = [[] for _ in range(sk.n_nodes)]
+    for v in order[1:]:
+        children[pred[v]].append(int(v))
+    path = [int(root)]
+    while children[path[-1]]:
+        kids = children[path[-1]]
+        heavy = max(weight[c] for c in kids)
+        cands = [c for c in kids if weight[c] >= share * heavy]
+        if len(cands) > 1:
+            # Comparable branches (near the apex): keep going the way the stem went.
+            back = sk.nodes[path[-1]] - sk.nodes[path[max(0, len(path) - 1 - look)]]
+            back = back / (np.linalg.norm(back) + 1e-12) + np.array([0.0, 0.0, 1.0])
+            back /= np.linalg.norm(back)
+
+            def ahead(c: int) -> float:
+                v, n = c, 0
+                while children[v] and n < look:
+                    v = max(children[v], key=lambda x: weight[x])
+                    n += 1
+                d = sk.nodes[v] - sk.nodes[path[-1]]
+                return float(d @ back / (np.linalg.norm(d) + 1e-12))
+
+            path.append(max(cands, key=ahead))
+        else:
+            path.append(cands[0])
+    return np.asarray(path, dtype=np.int64)
+
+
+def resample(polyline: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points (Q, 3) every ``step`` metres along a polyline and their arc length (Q,)."""
+    seg = np.linalg.norm(np.diff(polyline, axis=0), axis=1)
+    s = np.r_[0.0, np.cumsum(seg)]
+    if s[-1] <= 0:
+        return polyline[:1].copy(), np.zeros(1)
+    q = np.arange(0.0, s[-1] + step * 0.5, step)
+    return np.column_stack([np.interp(q, s, polyline[:, a]) for a in range(3)]), q
+
+
+def smooth_polyline(polyline: np.ndarray, window: int) -> np.ndarray:
+    """Moving-average smoothing (ends kept in place)."""
+    if len(polyline) < 3 or window < 2:
+        return polyline
+    pad = window // 2
+    padded = np.vstack([np.repeat(polyline[:1], pad, 0), polyline, np.repeat(polyline[-1:], pad, 0)])
+    kernel = np.ones(window) / window
+    out = np.column_stack([np.convolve(padded[:, a], kernel, mode="valid")[: len(polyline)] for a in range(3)])
+    out[0], out[-1] = polyline[0], polyline[-1]
+    return out
+
+
+def running_median(values: np.ndarray, window: int) -> np.ndarray:
+    """Median of each ``window``-long run (NaNs ignored; NaN where a window has no value)."""
+    n = len(values)
+    half = window // 2
+    idx = np.clip(np.arange(n)[:, None] + np.arange(-half, half + 1)[None, :], 0, n - 1)
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return np.nanmedian(values[idx], axis=1)
+
+
+def fit_stem(points: np.ndarray, path: np.ndarray, spacing: float, noise: float, iterations: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Tube model of the stem round a first path.
+
+    Returns ``(axis, radius, member)``: the refitted axis (Q, 3) sampled
+    along its length, the local radius (Q,) there, and a boolean mask (N,)
+    of the points within the tube (radius plus a noise margin).
+
+    Per slice of the axis, the radius is the median distance of the points
+    near the axis (within ``cap``), where a leaf's petiole joins only a few
+    of them; the axis is moved to the centroid of the claimed points, slice
+    by slice, and smoothed.
+    """
+    step = max(3.0 * spacing, 0.004)
+    axis, _ = resample(path, step)
+    # First radius guess: the spread of the lowest slice round the base.
+    base = points[np.linalg.norm(points - axis[0], axis=1) < 0.03]
+    r0 = 0.004
+    if len(base) > 10:
+        low = base[base[:, 2] < base[:, 2].min() + 0.02]
+        if len(low) > 5:
+            r0 = float(np.clip(np.median(np.linalg.norm(low[:, :2] - np.median(low[:, :2], axis=0), axis=1)), 0.001, 0.02))
+    member = np.zeros(len(points), dtype=bool)
+    radius = np.full(len(axis), r0)
+    for _ in range(iterations):
+        tree = cKDTree(axis)
+        dist, near = tree.query(points, distance_upper_bound=max(4.0 * radius.max(), 0.01))
+        ok = np.isfinite(dist)
+        cap = 2.5 * radius[np.minimum(near, len(axis) - 1)] + noise
+        inside = ok & (dist < cap)
+        # Per slice: robust radius (median distance of the close points).
+        r = np.full(len(axis), np.nan)
+        cnt = np.bincount(near[inside], minlength=len(axis))
+        order = np.argsort(near[inside], kind="stable")
+        d_in, n_in = dist[inside][order], near[inside][order]
+        starts = np.r_[0, np.cumsum(cnt)]
+        for j in np.flatnonzero(cnt >= 4):
+            r[j] = np.median(d_in[starts[j] : starts[j + 1]])
+        r = running_median(r, 7)
+        r = np.where(np.isfinite(r), r, np.nanmedian(r) if np.isfinite(r).any() else r0)
+        radius = np.clip(r, 0.0008, 0.03)
+        member = ok & (dist < 1.35 * radius[np.minimum(near, len(axis) - 1)] + 1.5 * noise)
+        # Recentre: centroid of the claimed points of each slice.
+        nm = near[member]
+        c = np.bincount(nm, minlength=len(axis)).astype(np.float64)
+        cen = np.column_stack([np.bincount(nm, weights=points[member, a], minlength=len(axis)) for a in range(3)])
+        good = c >= 4
+        new = axis.copy()
+        new[good] = cen[good] / c[good, None]
+        axis = smooth_polyline(new, 5)
+        del n_in
+    keep = _tube_extent(points, axis, member, spacing)
+    if keep < len(axis):
+        axis, radius = axis[:keep], radius[:keep]
+        tree = cKDTree(axis)
+        dist, near = tree.query(points)
+        member = member & (near < keep - 1)
+    return axis, radius, member
+
+
+def _tube_extent(points: np.ndarray, axis: np.ndarray, member: np.ndarray, spacing: float) -> int:
+    """How many slices of the axis, from the base, are tube-like (points all round it).
+
+    Near the apex the skeleton's path may run on into a young leaf; there the
+    claimed points lie on a band (a flat blade) rather than a ring. A slice is
+    tube-like when its points' spread across the axis is roughly round.
+    """
+    n = len(axis)
+    if n < 6 or not member.any():
+        return n
+    tree = cKDTree(axis)
+    _, near = tree.query(points[member])
+    tangent = np.gradient(axis, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True) + 1e-12
+    off = points[member] - axis[near]
+    off -= np.einsum("ij,ij->i", off, tangent[near])[:, None] * tangent[near]
+    cov = np.zeros((n, 3, 3))
+    np.add.at(cov, near, off[:, :, None] * off[:, None, :])
+    cnt = np.bincount(near, minlength=n)
+    ev = np.linalg.eigvalsh(cov / np.maximum(cnt, 1)[:, None, None])
+    ratio = ev[:, 2] / np.maximum(ev[:, 1], 1e-12)
+    bad = (ratio > 6.0) | (cnt < 3)
+    # Going up from the middle, the first run of 3 bad slices ends the stem.
+    run = np.convolve(bad.astype(int), np.ones(3, dtype=int), mode="full")[2:]
+    start = n // 2
+    hits = np.flatnonzero(run[start:] >= 3)
+    return n if not len(hits) else start + int(hits[0])
