@@ -13,9 +13,10 @@ from phenomvs.pipeline import measure_plant
 from phenomvs.report import format_value, table
 from phenomvs.traits.result import TRAIT_UNITS
 
-#: The traits the demo compares (the ones measured today).
+#: The traits the demo compares (the scalar ones measured today).
 DEMO_TRAITS = ("plant_height", "plant_width", "plant_depth", "canopy_area", "primary_ratio",
-               "secondary_ratio", "plant_volume", "bbox_volume")
+               "secondary_ratio", "plant_volume", "bbox_volume", "stem_length", "node_number",
+               "internode_length_mean", "leaf_number", "total_leaf_area", "fruit_count")
 
 
 def run_demo(stages: list[int], seed: int = 1, n_points: int = 300_000) -> str:
@@ -32,7 +33,12 @@ def run_demo(stages: list[int], seed: int = 1, n_points: int = 300_000) -> str:
         rows = []
         for key in DEMO_TRAITS:
             true, got = twin.truth.get(key), measurement.result.get(key)
-            error = "—" if true in (None, 0) or got is None else f"{100.0 * (got - true) / true:+.1f}%"
+            if true is None or got is None:
+                error = "—"
+            elif isinstance(true, int):  # counts: the difference, not a percentage
+                error = f"{got - true:+d}"
+            else:
+                error = "—" if true == 0 else f"{100.0 * (got - true) / true:+.1f}%"
             unit = TRAIT_UNITS[key]
             rows.append([key, format_value(true, unit), format_value(got, unit), error, unit])
         title = (f"stage {stage}: {twin.truth.get('node_number')} nodes, {len(twin.cloud):,} points in a random pose "
