@@ -107,6 +107,29 @@ def _voxel_ids(points: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.nd
     return voxel_of_point.reshape(-1), counts
 
 
+def thin_indices(points: np.ndarray, max_points: int, voxel: float | None = None, seed: int = 0) -> np.ndarray:
+    """Sorted indices of at most ``max_points`` points spread evenly over the cloud.
+
+    One point per voxel, the voxel grown by 25 % until they fit, starting at
+    ``voxel`` (default: a 400th of the cloud's largest extent). A cloud of
+    more than 8 x ``max_points`` is first subsampled at random, since
+    thinning millions of points again and again is slow.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    index = np.arange(len(points))
+    if len(points) > 8 * max_points:
+        index = np.sort(np.random.default_rng(seed).choice(len(points), 8 * max_points, replace=False))
+    if len(index) <= max_points and voxel is None:
+        return index
+    subset = points[index]
+    voxel = voxel or max(float(np.ptp(subset, axis=0).max()) / 400.0, 1e-6)
+    thinned = voxel_downsample_indices(subset, voxel)
+    while len(thinned) > max_points:
+        voxel *= 1.25
+        thinned = voxel_downsample_indices(subset, voxel)
+    return index[thinned]
+
+
 def voxel_downsample(cloud: PointCloud, voxel_size: float) -> PointCloud:
     """One point per voxel of ``voxel_size`` metres (a subset of the input)."""
     return cloud.select(voxel_downsample_indices(cloud.points, voxel_size))

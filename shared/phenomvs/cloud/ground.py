@@ -25,7 +25,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from phenomvs.cloud.filters import median_spacing, voxel_downsample_indices
+from phenomvs.cloud.filters import median_spacing, thin_indices
 
 
 @dataclass(frozen=True)
@@ -314,17 +314,7 @@ class _Scale:
 
 def _working_set(points, plant, options):
     """A voxel-thinned copy of at most ``work_points`` points (with their plant flags)."""
-    index = np.arange(len(points))
-    if len(points) > 8 * options.work_points:  # a random subset first: thinning millions of points is slow
-        index = np.sort(np.random.default_rng(options.seed).choice(len(points), 8 * options.work_points, replace=False))
-    if len(index) > options.work_points:
-        subset = points[index]
-        voxel = float(np.ptp(subset, axis=0).max()) / 400.0
-        thinned = voxel_downsample_indices(subset, voxel)
-        while len(thinned) > options.work_points:
-            voxel *= 1.4
-            thinned = voxel_downsample_indices(subset, voxel)
-        index = index[thinned]
+    index = thin_indices(points, options.work_points, seed=options.seed)
     return points[index], None if plant is None else np.asarray(plant)[index]
 
 

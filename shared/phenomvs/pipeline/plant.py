@@ -17,7 +17,7 @@ from typing import Callable
 
 import numpy as np
 
-from phenomvs.cloud.filters import check_metric, drop_far_points, drop_non_finite, voxel_downsample_indices
+from phenomvs.cloud.filters import check_metric, drop_far_points, drop_non_finite, thin_indices
 from phenomvs.cloud.ground import GroundOptions, GroundPlane, find_ground, ground_alignment, up_alignment
 from phenomvs.cloud.isolate import IsolationOptions, IsolationReport, isolate_plant
 from phenomvs.cloud.pointcloud import PointCloud
@@ -206,14 +206,7 @@ def _organ_traits(plant: PointCloud, options: MeasureOptions, warnings: list[str
     voxel grid: a few points per square centimetre of leaf are plenty, and
     the leaf-area meshing costs grow with the count.
     """
-    thin = plant
-    if len(plant) > ORGAN_POINTS:
-        voxel = 0.001
-        index = voxel_downsample_indices(plant.points, voxel)
-        while len(index) > ORGAN_POINTS:
-            voxel *= 1.25
-            index = voxel_downsample_indices(plant.points, voxel)
-        thin = plant.select(index)
+    thin = plant if len(plant) <= ORGAN_POINTS else plant.select(thin_indices(plant.points, ORGAN_POINTS, voxel=0.001))
     label, instance = thin.fields[LABEL_FIELD], thin.fields[INSTANCE_FIELD]
     stem = stem_traits(thin.points, label, instance, skeleton_method=options.skeleton_method)
     warnings.extend(f"stem: {w}" for w in stem.warnings)

@@ -9,7 +9,7 @@ from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
-from phenomvs.cloud.filters import median_spacing, voxel_downsample_indices
+from phenomvs.cloud.filters import median_spacing, thin_indices, voxel_downsample_indices
 from phenomvs.labels import Organ
 from phenomvs.segment.features import colour_features, pca_features, sphere_fit
 from phenomvs.segment.stem import fit_stem, stem_path
@@ -92,11 +92,11 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
         return Segmentation(label=np.full(n, int(Organ.STEM), np.int32), instance=np.zeros(n, np.int32))
 
     # 1. analysis subset
-    spacing = median_spacing(pts)
-    vox = options.voxel_size or max(1.5 * spacing, 1e-4)
-    idx = voxel_downsample_indices(pts, vox)
-    while len(idx) > options.max_points:
-        vox *= 1.25
+    if n > options.max_points:  # the cap decides the voxel; no need for the spacing of millions of points
+        idx = thin_indices(pts, options.max_points, voxel=options.voxel_size)
+        vox = options.voxel_size or median_spacing(pts[idx])  # one point a voxel: their spacing is the voxel
+    else:
+        vox = options.voxel_size or max(1.5 * median_spacing(pts), 1e-4)
         idx = voxel_downsample_indices(pts, vox)
     q = pts[idx]
     qc = None if cols is None else cols[idx]
