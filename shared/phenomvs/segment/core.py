@@ -220,40 +220,34 @@ def _branches(q, graph, stem, axis, radius, vox, options):
     # one leaf touching the tube in two nearby places: regions in contact whose insertions are close
     _, reg = np.unique(reg, return_inverse=True)
     nr = int(reg.max()) + 1
-    sreg = reg[seeds]
-    cnt = np.bincount(sreg, minlength=nr).astype(np.float64)
-    ins = np.column_stack([np.bincount(sreg, weights=q[rest][seeds, a], minlength=nr) for a in range(3)])
-    ins = ins / np.maximum(cnt, 1)[:, None]
+    cnt, ins = _insertions(reg, seeds, q[rest], nr)
     a, b = reg[g.row], reg[g.col]
     cross = a < b
     if cross.any():
         links = coo_matrix((np.ones(int(cross.sum())), (a[cross], b[cross])), shape=(nr, nr)).tocsr().tocoo()
         close = 2.0 * float(np.median(radius)) + 2.0 * vox
-        parent = np.arange(nr)
-
-        def find(x: int) -> int:
-            while parent[x] != x:
-                parent[x] = parent[parent[x]]
-                x = parent[x]
-            return x
-
-        for r1, r2, w in zip(links.row, links.col, links.data):
-            if w >= 3 and cnt[r1] and cnt[r2] and np.linalg.norm(ins[r1] - ins[r2]) < close:
-                parent[find(r1)] = find(r2)
-        reg = np.array([find(x) for x in range(nr)])[reg]
+        r1, r2 = links.row, links.col
+        joined = (links.data >= 3) & (cnt[r1] > 0) & (cnt[r2] > 0) & (np.linalg.norm(ins[r1] - ins[r2], axis=1) < close)
+        merge = coo_matrix((np.ones(int(joined.sum())), (r1[joined], r2[joined])), shape=(nr, nr))
+        reg = connected_components(merge, directed=False)[1][reg]
     _, reg = np.unique(reg, return_inverse=True)
     nr = int(reg.max()) + 1
     # insertion: mean of each region's seeds
-    sreg = reg[seeds]
-    cnt = np.bincount(sreg, minlength=nr).astype(np.float64)
-    ins = np.column_stack([np.bincount(sreg, weights=q[rest][seeds, a], minlength=nr) for a in range(3)])
-    ins = ins / np.maximum(cnt, 1)[:, None]
+    cnt, ins = _insertions(reg, seeds, q[rest], nr)
     # regions without seeds (after merging they all have some); fall back to their lowest point
     for r in np.flatnonzero(cnt == 0):
         pts_r = q[rest][reg == r]
         ins[r] = pts_r[np.argmin(pts_r[:, 2])]
     region[rest] = reg
     return region, ins[:, 2], ins
+
+
+def _insertions(region: np.ndarray, seeds: np.ndarray, points: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Seed count (n,) of each region and the mean (n, 3) of its seeds: where it joins the stem."""
+    seed_region = region[seeds]
+    count = np.bincount(seed_region, minlength=n).astype(np.float64)
+    total = np.column_stack([np.bincount(seed_region, weights=points[seeds, a], minlength=n) for a in range(3)])
+    return count, total / np.maximum(count, 1)[:, None]
 
 
 def _fruits(q, qc, stem, tree, vox, options) -> np.ndarray:
