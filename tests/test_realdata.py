@@ -82,3 +82,31 @@ def test_greenhouse_plant_clouds_are_kept_whole(organ_plants):
              if m.result["quality"]["points"] >= 0.99 * len(cloud)
              and m.result["plant_height"] == pytest.approx(np.ptp(cloud.points[:, 2]), rel=1e-6)]
     assert len(whole) >= 14, sorted(set(organ_plants) - set(whole))
+
+
+@pytest.mark.parametrize("date", ["05082025", "05152025"])
+def test_tomatopgt_junction_found_and_segmentation_scored(date):
+    """The seedling's manual labels: a node within 1 cm of the annotated junction (where the
+    cotyledons' stalks leave the stem), and the automatic labels scored against them."""
+    from scipy.spatial import cKDTree
+
+    from phenomvs.cloud.io import TOMATOPGT_TXT_FIELDS
+    from phenomvs.evaluate import segmentation_scores
+
+    path = _dataset("tomatopgt") / "Data_cGraph_Annotated" / f"BFS_{date}_annotated_ext.txt"
+    cloud = read_cloud(path, fields=TOMATOPGT_TXT_FIELDS)
+    measurement = measure_plant(cloud)
+    aligned = cloud.points @ measurement.transform[:3, :3].T + measurement.transform[:3, 3]
+    classes = cloud.fields["class"]
+    junction = aligned[classes == 2].mean(axis=0)  # SOURCE.md: 2 = JUNC
+    assert np.linalg.norm(measurement.stem.nodes - junction, axis=1).min() < 0.01
+
+    # SOURCE.md's classes to ours: root, junction, stem, sucker -> stem; cotyledon, stalk,
+    # primordium, compound leaf -> leaf; -1 unlabelled.
+    ours = {0: 1, 2: 1, 7: 1, 8: 1, 1: 2, 3: 2, 6: 2, 9: 2}
+    truth = np.array([ours.get(int(c), -1) for c in classes])
+    _, nearest = cKDTree(measurement.plant.points).query(aligned)
+    scores = segmentation_scores(truth, measurement.plant.fields["label"][nearest], classes=[1, 2])
+    # Measured: stem IoU 0.31-0.36, leaf IoU 0.52 (a 2.5 cm seedling is below what the segmentation
+    # is tuned for); asserted at that level so a regression shows.
+    assert scores.per_class[1].iou > 0.25 and scores.per_class[2].iou > 0.45
