@@ -5,9 +5,9 @@
 
 Writes bench/results/<section>.json and prints Markdown tables for
 docs/benchmarks.md. Each cloud size runs in its own process so that its
-peak RSS is that size's alone (it includes making the twin). Stage times are
-taken under tracemalloc, which costs a little time, to give each stage's
-peak of numpy memory. The baseline, run on the same clouds in the same run,
+peak RSS is that size's alone (it includes making the twin). Stage times come
+from a plain run; each stage's peak of numpy memory from a second run under
+tracemalloc (which slows Python code, so it is not timed). The baseline, run on the same clouds in the same run,
 is what a plain Open3D script does: the largest RANSAC plane is the ground,
 oriented toward the majority of points, and the largest DBSCAN cluster
 above it is the plant.
@@ -60,19 +60,23 @@ def _time_one_size(n_points: int, with_baseline: bool) -> dict:
         write_cloud(path, cloud)
         row = {"points": n_points, "stages": {}}
 
-        tracemalloc.start()
+        # Two passes: times without tracemalloc (it slows Python code), then memory with it.
         start = time.perf_counter()
         loaded = read_cloud(path)
-        row["stages"]["read"] = {"seconds": time.perf_counter() - start, "peak_mib": _traced_peak()}
-
-        peaks = {}
-        measurement = measure_plant(loaded, progress=lambda stage, done: peaks.__setitem__(stage, _traced_peak()))
+        row["stages"]["read"] = {"seconds": time.perf_counter() - start}
+        measurement = measure_plant(loaded)
         for stage in STAGES:
-            row["stages"][stage] = {"seconds": measurement.timings[stage], "peak_mib": peaks[stage]}
-
+            row["stages"][stage] = {"seconds": measurement.timings[stage]}
         start = time.perf_counter()
         write_cloud(Path(tmp) / "plant.ply", measurement.plant)
-        row["stages"]["write"] = {"seconds": time.perf_counter() - start, "peak_mib": _traced_peak()}
+        row["stages"]["write"] = {"seconds": time.perf_counter() - start}
+
+        tracemalloc.start()
+        read_cloud(path)
+        row["stages"]["read"]["peak_mib"] = _traced_peak()
+        traced = measure_plant(loaded, progress=lambda stage, done: row["stages"][stage].__setitem__("peak_mib", _traced_peak()))
+        write_cloud(Path(tmp) / "plant.ply", traced.plant)
+        row["stages"]["write"]["peak_mib"] = _traced_peak()
         tracemalloc.stop()
         row["total_seconds"] = sum(s["seconds"] for s in row["stages"].values())
         row["rss_peak_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -25,6 +25,9 @@ from phenomvs.cloud.components import connected_pieces
 from phenomvs.cloud.filters import neighbour_distances, voxel_keys
 from phenomvs.cloud.ground import excess_green
 
+#: Most points the spacing statistics are taken from.
+SPACING_POINTS = 1_000_000
+
 
 @dataclass(frozen=True)
 class IsolationOptions:
@@ -80,7 +83,12 @@ def isolate_plant(
     """
     points = np.asarray(points, dtype=np.float64)
     report = IsolationReport()
-    probe, distance = neighbour_distances(points, k=16)
+    # Spacing statistics from at most a million points: a denser cloud only closes gaps further.
+    sample = np.arange(len(points))
+    if len(points) > SPACING_POINTS:
+        sample = np.sort(np.random.default_rng(0).choice(len(points), SPACING_POINTS, replace=False))
+    probe, distance = neighbour_distances(points[sample], k=16)
+    probe = sample[probe]
     spacing = float(np.median(distance[:, 0])) if len(distance) else 0.0
 
     candidate = np.ones(len(points), dtype=bool)
