@@ -111,7 +111,7 @@ def isolate_plant(
     report.pieces = len(piece_sizes)
 
     keep_piece = _pieces_to_keep(points[index], None if colors is None else colors[index],
-                                 piece_of_point, piece_sizes, voxel, ground_found, options, report)
+                                 piece_of_point, piece_sizes, ground_found, options, report)
     kept = keep_piece[piece_of_point]
     mask[index[kept]] = True
     report.kept = int(mask.sum())
@@ -131,7 +131,7 @@ def _connectivity_voxel(distance: np.ndarray, above: np.ndarray) -> float:
     return float(np.clip(0.75 * np.percentile(gap, 90), 2e-3, 0.02))
 
 
-def _pieces_to_keep(points, colors, piece_of_point, piece_sizes, voxel, ground_found, options, report):
+def _pieces_to_keep(points, colors, piece_of_point, piece_sizes, ground_found, options, report):
     n_pieces = len(piece_sizes)
     furniture = np.zeros(n_pieces, dtype=bool)
     if ground_found:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from phenomvs.cloud.ground import excess_green
+
 
 def pca_features(points: np.ndarray, k: int, tree: cKDTree | None = None) -> dict[str, np.ndarray]:
     """Shape of each point's ``k``-neighbourhood from its covariance eigenvalues l1 >= l2 >= l3.
@@ -33,12 +35,13 @@ def pca_features(points: np.ndarray, k: int, tree: cKDTree | None = None) -> dic
 
 
 def colour_features(colors: np.ndarray | None, n: int) -> dict[str, np.ndarray]:
-    """``excess_green`` 2g-r-b and ``redness`` r/(r+g) (0.5 where colours are missing), each (N,)."""
+    """``excess_green`` (as :func:`phenomvs.cloud.ground.excess_green`) and ``redness`` r/(r+g),
+    each (N,); 0 and 0.5 where colours are missing."""
     if colors is None:
         return {"excess_green": np.zeros(n), "redness": np.full(n, 0.5)}
     c = np.asarray(colors, dtype=np.float64)
-    r, g, b = c[:, 0], c[:, 1], c[:, 2]
-    return {"excess_green": 2 * g - r - b, "redness": r / np.maximum(r + g, 1e-6)}
+    r, g = c[:, 0], c[:, 1]
+    return {"excess_green": excess_green(c), "redness": r / np.maximum(r + g, 1e-6)}
 
 
 def sphere_fit(points: np.ndarray) -> tuple[np.ndarray, float, float]:

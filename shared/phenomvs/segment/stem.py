@@ -144,7 +144,7 @@ def fit_stem(points: np.ndarray, path: np.ndarray, spacing: float, noise: float,
         new[good] = cen[good] / c[good, None]
         axis = smooth_polyline(new, 5)
         del n_in
-    keep = _tube_extent(points, axis, member, spacing)
+    keep = _tube_extent(points, axis, member)
     if keep < len(axis):
         axis, radius = axis[:keep], radius[:keep]
         tree = cKDTree(axis)
@@ -153,7 +153,7 @@ def fit_stem(points: np.ndarray, path: np.ndarray, spacing: float, noise: float,
     return axis, radius, member
 
 
-def _tube_extent(points: np.ndarray, axis: np.ndarray, member: np.ndarray, spacing: float) -> int:
+def _tube_extent(points: np.ndarray, axis: np.ndarray, member: np.ndarray) -> int:
     """How many slices of the axis, from the base, are tube-like (points all round it).
 
     Near the apex the skeleton's path may run on into a young leaf; there the

@@ -24,7 +24,7 @@ from scipy.spatial import Delaunay, cKDTree
 from phenomvs.cloud.filters import voxel_downsample_indices
 from phenomvs.labels import Organ
 from phenomvs.skeleton import skeletonize
-from phenomvs.traits.stem import StemResult, petiole_line, smooth_polyline
+from phenomvs.traits.stem import StemResult, laplacian_smooth, petiole_line
 
 #: The petiole stretch whose chord gives inclination and azimuth, m.
 INCLINATION_CHORD = 0.05
@@ -158,7 +158,7 @@ def _leaf_curve(pts: np.ndarray, exit_point: np.ndarray, u: np.ndarray) -> np.nd
         ends = np.flatnonzero(dist >= 0)
     tip = int(ends[np.argmax(np.linalg.norm(sk.nodes[ends] - exit_point, axis=1))])
     path = sk.path(r, tip)
-    curve = smooth_polyline(sk.nodes[path])
+    curve = laplacian_smooth(sk.nodes[path])
     # Drop skeleton nodes that lie behind the exit point (inside the stem), then start at the exit point.
     ahead = (curve - exit_point) @ u > 0.0
     first = int(np.argmax(ahead)) if ahead.any() else len(curve) - 1

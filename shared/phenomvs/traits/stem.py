@@ -171,7 +171,7 @@ def _main_axis(skeleton: Skeleton, stem_pts: np.ndarray) -> StemAxis | None:
         return None
     if poly[0, 2] > poly[-1, 2]:
         poly = poly[::-1]
-    poly = smooth_polyline(poly)
+    poly = laplacian_smooth(poly)
     seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
     arc = np.concatenate([[0.0], np.cumsum(seg)])
     keep = np.r_[True, seg > 1e-9]
@@ -199,7 +199,7 @@ def _main_axis(skeleton: Skeleton, stem_pts: np.ndarray) -> StemAxis | None:
     return axis
 
 
-def smooth_polyline(poly: np.ndarray, iterations: int = 3) -> np.ndarray:
+def laplacian_smooth(poly: np.ndarray, iterations: int = 3) -> np.ndarray:
     """Laplacian smoothing of a polyline's inner vertices (its ends stay)."""
     p = poly.copy()
     for _ in range(iterations):

@@ -130,7 +130,7 @@ def write_las(path: Path, cloud: PointCloud, *, binary: bool) -> None:
         values = narrow(path, name, values, "LAS")
         if name in _LAS_STANDARD_FIELDS and name in standard:
             target = record.array[name].dtype if name in record.array.dtype.names else None
-            if not _fits_las_dimension(record, name, values, target):
+            if not _fits_las_dimension(name, values, target):
                 raise CloudFormatError(f"{path}: field {name!r} holds values the LAS {name} dimension cannot store")
             to_standard[name] = values
         elif name in standard or name in ("X", "Y", "Z", "red", "green", "blue"):
@@ -158,7 +158,7 @@ def write_las(path: Path, cloud: PointCloud, *, binary: bool) -> None:
     las.write(str(path))
 
 
-def _fits_las_dimension(record, name: str, values: np.ndarray, target: np.dtype | None) -> bool:
+def _fits_las_dimension(name: str, values: np.ndarray, target: np.dtype | None) -> bool:
     if name == "gps_time":
         return values.dtype.kind in "fiu"
     if values.dtype.kind == "f" and not (np.isfinite(values).all() and np.all(values == np.rint(values))):

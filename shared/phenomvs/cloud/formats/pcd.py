@@ -80,7 +80,7 @@ def read_pcd(path: Path) -> PointCloud:
         for i, name in enumerate(names):
             slot = _pcd_slot(name, i)
             columns[slot] = np.array(body[slot])
-    return _pcd_cloud(path, names, counts, columns)
+    return _pcd_cloud(path, names, columns)
 
 
 def _pcd_is_packed_color(name: str, dtype: str, count: int) -> bool:
@@ -231,7 +231,7 @@ def _pcd_ascii_table(path: Path, body: bytes, n: int, width: int, *, first_line:
     return table
 
 
-def _pcd_cloud(path: Path, names: list[str], counts: list[int], columns: dict[str, np.ndarray]) -> PointCloud:
+def _pcd_cloud(path: Path, names: list[str], columns: dict[str, np.ndarray]) -> PointCloud:
     missing = [axis for axis in "xyz" if axis not in columns]
     if missing:
         raise CloudFormatError(f"{path}: PCD has no {', '.join(missing)} field (it has: {' '.join(names)[:80]})")
