@@ -28,6 +28,7 @@ def register(commands) -> None:
 def run_traits(args: argparse.Namespace) -> int:
     from phenomvs.cloud.io import read_cloud
     from phenomvs.pipeline import MeasureOptions, measure_plant
+    from phenomvs.pipeline.outputs import write_plant_outputs
     from phenomvs.report import dumps, trait_table
 
     options = MeasureOptions(up=parse_up(args.up), labels_field=args.labels)
@@ -35,29 +36,6 @@ def run_traits(args: argparse.Namespace) -> int:
     measurement = measure_plant(cloud, options)
     result = measurement.result
     if args.out is not None:
-        _write_outputs(args.out, measurement)
+        write_plant_outputs(args.out, measurement)
     print(dumps(result) if args.json else trait_table(result))
     return 0
-
-
-def _write_outputs(out: Path, measurement) -> None:
-    """``--out``: the labelled plant, the result, the stem skeleton (JSON and PLY lines) and a picture."""
-    from phenomvs.cloud.io import write_cloud, write_lines
-    from phenomvs.labels import LABEL_FIELD
-    from phenomvs.picture import plant_picture
-    from phenomvs.report import dumps
-
-    out.mkdir(parents=True, exist_ok=True)
-    plant, stem, result = measurement.plant, measurement.stem, measurement.result
-    write_cloud(out / "plant.ply", plant)
-    (out / "traits.json").write_text(dumps(result) + "\n")
-    axis = None if stem is None or stem.axis is None else stem.axis.points
-    nodes = None if stem is None else stem.nodes
-    if stem is not None:
-        skeleton = {"stem_axis": [] if axis is None else axis, "nodes": nodes,
-                    "skeleton": None if stem.skeleton is None else stem.skeleton.as_dict()}
-        (out / "skeleton.json").write_text(dumps(skeleton) + "\n")
-        if stem.skeleton is not None:
-            write_lines(out / "skeleton.ply", stem.skeleton.nodes, stem.skeleton.edges)
-    plant_picture(out / "plant.png", plant.points, plant.fields.get(LABEL_FIELD), stem_axis=axis, nodes=nodes,
-                  title=f"height {result['plant_height']:.3f} m, {result.get('node_number') or 0} nodes")

@@ -1,0 +1,1 @@
+"""PhenoMVS workers (Celery): the app and one thin task per pipeline stage."""

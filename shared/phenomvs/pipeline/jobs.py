@@ -1,0 +1,205 @@
+"""The stages of a service job, their options (with the JSON schema the API publishes) and how each runs.
+
+A job runs an ordered list of stages on one capture. Each stage is a plain function of a
+:class:`StageContext`: its inputs are files (the capture's uploads, and the outputs of the stages
+before it, each in ``workdir/<stage>/``), its outputs are files in ``workdir/<its name>/`` plus,
+for the measuring stages, a TRAITS.md result. Nothing here knows about the database, Celery or
+HTTP; the worker turns a :class:`StageOutput` into artifacts and observations.
+
+| stage         | needs                      | writes                                                  |
+|---------------|----------------------------|---------------------------------------------------------|
+| `reconstruct` | photos (capture uploads)   | `dense.ply` (metres, z up), sparse model, cameras, report |
+| `traits`      | a cloud: `reconstruct`'s or the uploaded one | `traits.json`, `plant.ply`, skeleton, `plant.png` |
+| `fruit`       | one or two fruit clouds    | `fruit.json`, `fruit.ply`                               |
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from phenomvs.errors import PhenoMVSError
+
+#: Every stage a job may run, in pipeline order.
+JOB_STAGES = ("reconstruct", "traits", "fruit")
+
+CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".txt", ".csv", ".pts", ".las", ".laz")
+
+
+class CanceledError(PhenoMVSError):
+    """The job was canceled while a stage ran; the stage stopped at its next check."""
+
+
+class _Options(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ReconstructOptions(_Options):
+    working_size: int = Field(1600, ge=320, le=8000, description="longest image side the photos are scaled to (px)")
+    matching: Literal["auto", "exhaustive", "sequential"] = Field(
+        "auto", description="auto: exhaustive for small sets, sequential with loop closure for rings")
+    mapper: Literal["incremental", "global"] = "incremental"
+    marker_size_mm: float | None = Field(None, gt=0, le=1000, description="side of the printed ArUco markers")
+    scale_factor: float | None = Field(None, gt=0, description="metres per model unit, when no markers are seen")
+
+
+class TraitsOptions(_Options):
+    up: Literal["auto"] | tuple[float, float, float] = Field(
+        "auto", description="up direction in the cloud's frame, or 'auto' to find it from the ground")
+    labels_field: str | None = Field(None, max_length=64, pattern=r"^[A-Za-z_][A-Za-z0-9_]*$",
+                                     description="per-point field of the user's organ labels")
+    skeleton_method: Literal["levelset", "l1medial"] = "levelset"
+    organs: bool = Field(True, description="segment stem, leaves and fruit and measure them")
+
+
+class JobOptions(_Options):
+    """Options of a job, one section a stage; every field has a default."""
+
+    reconstruct: ReconstructOptions = ReconstructOptions()
+    traits: TraitsOptions = TraitsOptions()
+
+
+def options_schema() -> dict:
+    """The JSON schema of :class:`JobOptions` (what ``GET /options`` serves)."""
+    return JobOptions.model_json_schema()
+
+
+def parse_options(raw: dict | None) -> JobOptions:
+    """Validate job options; a bad value raises :class:`PhenoMVSError` naming the field and the problem."""
+    try:
+        return JobOptions.model_validate(raw or {})
+    except ValidationError as exc:
+        problems = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'options'}: {e['msg']}" for e in exc.errors())
+        raise PhenoMVSError(f"invalid job options: {problems}") from None
+
+
+def default_stages(source: str, kind: str = "plant") -> list[str]:
+    """The stages a capture needs: photos are reconstructed first; fruit captures get fruit traits."""
+    measure = "fruit" if kind == "fruit" else "traits"
+    return ["reconstruct", measure] if source == "photos" else [measure]
+
+
+def check_stages(stages: list[str], source: str) -> list[str]:
+    """Validate a requested stage list for a capture's ``source`` (``photos`` or ``cloud``)."""
+    if not stages:
+        raise PhenoMVSError("a job needs at least one stage")
+    unknown = [s for s in stages if s not in JOB_STAGES]
+    if unknown:
+        raise PhenoMVSError(f"unknown stage(s) {unknown}; stages are {list(JOB_STAGES)}")
+    if len(set(stages)) != len(stages):
+        raise PhenoMVSError(f"stage listed twice in {stages}")
+    order = [JOB_STAGES.index(s) for s in stages]
+    if order != sorted(order):
+        raise PhenoMVSError(f"stages out of order: {stages}; the order is {list(JOB_STAGES)}")
+    if "reconstruct" in stages and source != "photos":
+        raise PhenoMVSError("'reconstruct' needs a photo capture; this capture is a point cloud")
+    # A photo capture without 'reconstruct' is a rerun that reuses an earlier reconstruction;
+    # the traits stage says so clearly if there is none (see stage_cloud).
+    return stages
+
+
+Progress = Callable[[float], None]
+
+
+@dataclass
+class StageContext:
+    """What a stage gets: where its inputs are, where to write, its options and two callbacks."""
+
+    inputs: Path  # the capture's uploads: photos (in group sub-folders) or one cloud file
+    workdir: Path  # the job's working directory, one sub-folder per stage
+    options: JobOptions
+    progress: Progress = lambda fraction: None
+    should_cancel: Callable[[], bool] = lambda: False
+
+    def out(self, stage: str) -> Path:
+        folder = self.workdir / stage
+        folder.mkdir(parents=True, exist_ok=True)
+        return folder
+
+    def check_canceled(self) -> None:
+        if self.should_cancel():
+            raise CanceledError("the job was canceled")
+
+
+@dataclass
+class StageOutput:
+    files: list[Path] = field(default_factory=list)
+    result: dict | None = None  # the TRAITS.md result object of a measuring stage
+
+
+def run_stage(name: str, context: StageContext) -> StageOutput:
+    """Run stage ``name``; raises :class:`PhenoMVSError` (bad input) or :class:`CanceledError`."""
+    runners = {"reconstruct": _reconstruct, "traits": _traits, "fruit": _fruit}
+    if name not in runners:
+        raise PhenoMVSError(f"unknown stage {name!r}")
+    context.check_canceled()
+    output = runners[name](context)
+    context.progress(1.0)
+    return output
+
+
+def _reconstruct(context: StageContext) -> StageOutput:
+    from phenomvs import reconstruct as reconstruction  # heavy (pycolmap): imported when a job needs it
+
+    options = context.options.reconstruct
+    out = context.out("reconstruct")
+    result = reconstruction.reconstruct(
+        context.inputs, out, reconstruction.ReconstructOptions.from_job(options.model_dump()),
+        progress=lambda stage, fraction: context.progress(fraction), should_cancel=context.should_cancel)
+    files = [Path(result.cloud_path)]
+    if getattr(result, "cameras_path", None):
+        files.append(Path(result.cameras_path))
+    report = out / "report.json"
+    report.write_text(json.dumps(result.report, indent=1, default=str) + "\n")
+    files.append(report)
+    return StageOutput(files=files)
+
+
+def stage_cloud(context: StageContext) -> Path:
+    """The cloud the measuring stages read: the reconstruction's, else the uploaded one."""
+    dense = context.workdir / "reconstruct" / "dense.ply"
+    if dense.is_file():
+        return dense
+    if context.inputs.is_file():
+        return context.inputs
+    clouds = sorted(p for p in context.inputs.rglob("*") if p.suffix.lower() in CLOUD_SUFFIXES)
+    if not clouds:
+        raise PhenoMVSError("no point cloud to measure: reconstruct the photos first or upload a cloud")
+    return clouds[0]
+
+
+def _traits(context: StageContext) -> StageOutput:
+    from phenomvs.cloud.io import read_cloud
+    from phenomvs.pipeline.outputs import write_plant_outputs
+    from phenomvs.pipeline.plant import STAGES, MeasureOptions, measure_plant
+
+    options = context.options.traits
+    cloud = read_cloud(stage_cloud(context))
+
+    def progress(stage: str, fraction: float) -> None:
+        context.check_canceled()
+        context.progress(min(fraction, (STAGES.index(stage) + 1) / len(STAGES)) * 0.95)
+
+    measurement = measure_plant(
+        cloud, MeasureOptions(up=None if options.up == "auto" else tuple(options.up),
+                              labels_field=options.labels_field, organs=options.organs,
+                              skeleton_method=options.skeleton_method), progress=progress)
+    files = write_plant_outputs(context.out("traits"), measurement)
+    return StageOutput(files=files, result=measurement.result)
+
+
+def _fruit(context: StageContext) -> StageOutput:
+    from phenomvs import fruit  # the fruit traits module
+
+    out = context.out("fruit")
+    clouds = [context.inputs] if context.inputs.is_file() else sorted(
+        p for p in context.inputs.rglob("*") if p.suffix.lower() in CLOUD_SUFFIXES)
+    if not 1 <= len(clouds) <= 2:
+        raise PhenoMVSError(f"a fruit capture needs one or two clouds, found {len(clouds)}")
+    result = fruit.measure_fruit_files(clouds, out)
+    return StageOutput(files=sorted(p for p in out.iterdir() if p.is_file()), result=result)

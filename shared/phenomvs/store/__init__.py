@@ -1,0 +1,1 @@
+"""The service's persistence: data model, database sessions, artifact storage, settings."""
