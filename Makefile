@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup run test test-fast lint bench clean
+.PHONY: setup run demo test test-fast lint bench clean
 
 $(STAMP): pyproject.toml constraints.txt scripts/system-deps.sh
 	scripts/system-deps.sh
@@ -14,18 +14,22 @@ $(STAMP): pyproject.toml constraints.txt scripts/system-deps.sh
 
 setup: $(STAMP)
 
-## The main job: a digital-twin plant, measured, against its true traits.
+## The main job: the whole service on this machine (SQLite, local storage, no broker server), until Ctrl-C.
 run: setup
+	$(VENV)/bin/phenomvs serve
+
+## A digital-twin plant, measured, against its true traits (no service).
+demo: setup
 	$(VENV)/bin/phenomvs demo
 
 ## All tests (slow end-to-end ones included).
 test: setup
-	$(VENV)/bin/ruff check shared tests bench
+	$(VENV)/bin/ruff check shared services tests bench
 	$(PY) -m pytest
 
 ## Static checks: undefined and unused names, import order.
 lint: setup
-	$(VENV)/bin/ruff check shared tests bench
+	$(VENV)/bin/ruff check shared services tests bench
 
 ## Everything but the slow tests.
 test-fast: setup
@@ -37,4 +41,4 @@ bench: setup
 	$(PY) bench/bench_skeleton.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache build *.egg-info shared/*.egg-info
+	rm -rf $(VENV) .pytest_cache build *.egg-info shared/*.egg-info services/*/*.egg-info

@@ -108,16 +108,22 @@ Progress = Callable[[float], None]
 
 @dataclass
 class StageContext:
-    """What a stage gets: where its inputs are, where to write, its options and two callbacks."""
+    """What a stage gets: its inputs, where to write, its options and two callbacks.
+
+    ``workdir/<stage>/`` holds the finished outputs of earlier stages; a stage writes its own into
+    ``output`` (by default ``workdir/<stage>/``; the worker passes a temporary folder that it renames
+    when the stage has completed, so a stage killed midway leaves nothing under the final name).
+    """
 
     inputs: Path  # the capture's uploads: photos (in group sub-folders) or one cloud file
-    workdir: Path  # the job's working directory, one sub-folder per stage
+    workdir: Path
     options: JobOptions
+    output: Path | None = None
     progress: Progress = lambda fraction: None
     should_cancel: Callable[[], bool] = lambda: False
 
-    def out(self, stage: str) -> Path:
-        folder = self.workdir / stage
+    def output_dir(self, stage: str) -> Path:
+        folder = self.output or self.workdir / stage
         folder.mkdir(parents=True, exist_ok=True)
         return folder
 
@@ -147,7 +153,7 @@ def _reconstruct(context: StageContext) -> StageOutput:
     from phenomvs import reconstruct as reconstruction  # heavy (pycolmap): imported when a job needs it
 
     options = context.options.reconstruct
-    out = context.out("reconstruct")
+    out = context.output_dir("reconstruct")
     result = reconstruction.reconstruct(
         context.inputs, out, reconstruction.ReconstructOptions.from_job(options.model_dump()),
         progress=lambda stage, fraction: context.progress(fraction), should_cancel=context.should_cancel)
@@ -189,14 +195,14 @@ def _traits(context: StageContext) -> StageOutput:
         cloud, MeasureOptions(up=None if options.up == "auto" else tuple(options.up),
                               labels_field=options.labels_field, organs=options.organs,
                               skeleton_method=options.skeleton_method), progress=progress)
-    files = write_plant_outputs(context.out("traits"), measurement)
+    files = write_plant_outputs(context.output_dir("traits"), measurement)
     return StageOutput(files=files, result=measurement.result)
 
 
 def _fruit(context: StageContext) -> StageOutput:
     from phenomvs import fruit  # the fruit traits module
 
-    out = context.out("fruit")
+    out = context.output_dir("fruit")
     clouds = [context.inputs] if context.inputs.is_file() else sorted(
         p for p in context.inputs.rglob("*") if p.suffix.lower() in CLOUD_SUFFIXES)
     if not 1 <= len(clouds) <= 2:

@@ -9,7 +9,7 @@ Redis.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 MiB = 1024 * 1024
@@ -41,7 +41,6 @@ class ServiceSettings:
     #: Longest a job may run; the broker's visibility timeout is set above it.
     job_time_limit_s: int = 6 * 3600
     api_url: str = "http://127.0.0.1:8000"
-    extra: dict = field(default_factory=dict)
 
     @classmethod
     def from_env(cls) -> ServiceSettings:

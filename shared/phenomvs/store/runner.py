@@ -1,0 +1,219 @@
+"""Running one stage of one job: what a worker's task does, as a plain function.
+
+``run_job_stage`` claims the stage (see :func:`phenomvs.store.jobs.claim_stage`), lays out the
+stage's inputs, runs :func:`phenomvs.pipeline.jobs.run_stage` with a progress callback and a
+cancelation check, stores the outputs under a temporary folder that is renamed when complete,
+and records artifacts and observations in one transaction. A monitor thread writes the heartbeat
+and progress every :data:`~phenomvs.store.jobs.HEARTBEAT_S` seconds and reads the cancel flag.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import mimetypes
+import os
+import shutil
+import threading
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+from sqlalchemy import select
+from sqlalchemy.exc import OperationalError
+
+from phenomvs.errors import PhenoMVSError
+from phenomvs.pipeline.jobs import CanceledError, StageContext, parse_options, run_stage
+from phenomvs.pipeline.outputs import PLANT_OUTPUTS
+from phenomvs.store import jobs
+from phenomvs.store.db import make_engine, session_factory, transaction
+from phenomvs.store.models import Artifact, CaptureSource, Job
+from phenomvs.store.settings import ServiceSettings
+from phenomvs.store.storage import LocalStorage
+
+logger = logging.getLogger("phenomvs.worker")
+
+#: Exceptions worth a retry with backoff: the database or broker was briefly away.
+TRANSIENT = (OperationalError, ConnectionError, TimeoutError)
+
+#: Input artifacts of a capture, by their ``kind``.
+PHOTO_KINDS = ("photo",)
+CLOUD_KINDS = ("cloud",)
+
+
+class TransientError(Exception):
+    """A stage failed for a reason that may go away (database or broker unreachable): retry it."""
+
+
+@dataclass(frozen=True)
+class StageRun:
+    claim: jobs.Claim
+    next_stage: str | None = None
+
+
+class Runner:
+    """Runs stages for one worker process; holds its database engine and storage."""
+
+    def __init__(self, settings: ServiceSettings, worker: str | None = None) -> None:
+        self.settings = settings
+        self.worker = worker or f"{os.uname().nodename}:{os.getpid()}"
+        self.engine = make_engine(settings.database_url)
+        self.sessions = session_factory(self.engine)
+        self.storage = LocalStorage(settings.storage_dir)
+        # How long a silent worker is trusted with its stage (s); tests shorten it.
+        self.stale_after_s = float(os.environ.get("PHENOMVS_STALE_AFTER_S", jobs.STALE_AFTER_S))
+
+    # ----------------------------------------------------------------- one stage
+
+    def run(self, job_id: int, stage: str) -> StageRun:
+        try:
+            with transaction(self.sessions) as session:
+                claim = jobs.claim_stage(session, job_id, stage, self.worker, stale_after_s=self.stale_after_s)
+                if claim is not jobs.Claim.run:
+                    following = jobs.next_stage(session.get(Job, job_id)) if claim is jobs.Claim.done else None
+                    logger.info("stage %s not run: %s", stage, claim.value, extra={"job_id": job_id})
+                    return StageRun(claim, following)
+                job = session.get(Job, job_id)
+                context_data = self._inputs(session, job)
+        except TRANSIENT as exc:
+            raise TransientError(str(exc)) from exc
+
+        logger.info("stage %s started", stage, extra={"job_id": job_id, "stage": stage})
+        started = time.monotonic()
+        monitor = _Monitor(self, job_id, stage)
+        partial = context_data["workdir"] / f".{stage}.partial-{uuid.uuid4().hex[:8]}"
+        context = StageContext(inputs=context_data["inputs"], workdir=context_data["workdir"],
+                               options=context_data["options"], output=partial,
+                               progress=monitor.report, should_cancel=monitor.canceled)
+        monitor.start()
+        try:
+            output = run_stage(stage, context)
+            monitor.stop()
+            final = context_data["workdir"] / stage
+            if final.exists():
+                shutil.rmtree(final)
+            os.replace(partial, final)
+            with transaction(self.sessions) as session:
+                job = session.get(Job, job_id, with_for_update=True)
+                if job.worker != self.worker:  # a new worker took over while this one was stalled
+                    logger.warning("stage %s finished but the job was taken over", stage, extra={"job_id": job_id})
+                    return StageRun(jobs.Claim.busy)
+                artifacts = [self._artifact(job, stage, partial, final, path) for path in output.files]
+                following = jobs.complete_stage(session, job, stage, artifacts, output.result,
+                                                time.monotonic() - started)
+            logger.info("stage %s finished", stage, extra={"job_id": job_id, "stage": stage})
+            return StageRun(jobs.Claim.run, following)
+        except CanceledError:
+            self._end(job_id, lambda s: jobs.cancel_running(s, job_id))
+            return StageRun(jobs.Claim.canceled)
+        except PhenoMVSError as exc:
+            message = str(exc)
+            self._end(job_id, lambda s: jobs.fail_job(s, job_id, "bad_input", message, _hint(stage)))
+            return StageRun(jobs.Claim.finished)
+        except TRANSIENT as exc:
+            reason = str(exc)
+            self._end(job_id, lambda s: jobs.release_for_retry(s, job_id, stage, reason))
+            raise TransientError(reason) from exc
+        except Exception as exc:
+            logger.exception("stage %s crashed", stage, extra={"job_id": job_id, "stage": stage})
+            message = f"{stage} stopped on an internal error ({type(exc).__name__}: {exc})"
+            self._end(job_id, lambda s: jobs.fail_job(s, job_id, "internal", message,
+                                                      "report it with the job id; rerun the stage to try again"))
+            return StageRun(jobs.Claim.finished)
+        finally:
+            monitor.stop()
+            shutil.rmtree(partial, ignore_errors=True)
+
+    def _end(self, job_id: int, write) -> None:
+        """Record how a stage ended; if the database is away, the orphan sweep runs the stage again."""
+        try:
+            with transaction(self.sessions) as session:
+                write(session)
+        except TRANSIENT:
+            logger.warning("could not record the end of the stage", extra={"job_id": job_id})
+
+    def _inputs(self, session, job: Job) -> dict:
+        """The stage's inputs: the capture's uploads as a folder (photos) or a file (cloud), and the workdir."""
+        capture = job.capture
+        workdir = self.storage.path(f"projects/{job.project_id}/jobs/{job.id}")
+        workdir.mkdir(parents=True, exist_ok=True)
+        kinds = PHOTO_KINDS if capture.source == CaptureSource.photos else CLOUD_KINDS
+        uploads = session.scalars(select(Artifact).where(Artifact.capture_id == capture.id, Artifact.job_id.is_(None),
+                                                         Artifact.kind.in_(kinds))).all()
+        if capture.source == CaptureSource.photos:
+            # The photos keep their group folders (upper/, lower/): links, not copies.
+            inputs = workdir / "inputs"
+            if inputs.exists():
+                shutil.rmtree(inputs)
+            for upload in uploads:
+                link = inputs / upload.name
+                link.parent.mkdir(parents=True, exist_ok=True)
+                link.symlink_to(self.storage.path(upload.path))
+        else:
+            inputs = self.storage.path(uploads[0].path) if uploads else workdir / "no-cloud-uploaded"
+        return {"inputs": inputs, "workdir": workdir, "options": parse_options(job.options)}
+
+    def _artifact(self, job: Job, stage: str, partial: Path, final: Path, path: Path) -> Artifact:
+        relative = Path(path).relative_to(partial) if Path(path).is_relative_to(partial) else Path(path).name
+        stored = final / relative
+        key = stored.relative_to(self.storage.root).as_posix()
+        kind, media_type = PLANT_OUTPUTS.get(stored.name, (None, None))
+        if kind is None:
+            kind = {"dense.ply": "dense_cloud", "report.json": "report", "cameras.json": "cameras"}.get(
+                stored.name, Path(stored.name).stem)
+            media_type = mimetypes.guess_type(stored.name)[0] or "application/octet-stream"
+        return Artifact(project_id=job.project_id, capture_id=job.capture_id, job_id=job.id, stage=stage, kind=kind,
+                        name=relative.as_posix(), path=key, media_type=media_type, size=stored.stat().st_size,
+                        sha256=_sha256(stored))
+
+    # --------------------------------------------------------------- recovery
+
+    def orphaned(self) -> list[tuple[int, str]]:
+        from phenomvs.store.queue import queue_depths
+
+        empty = {queue for queue, depth in queue_depths(self.settings).items() if depth == 0}
+        with self.sessions() as session:
+            return jobs.orphaned_jobs(session, empty, stale_after_s=self.stale_after_s)
+
+
+class _Monitor(threading.Thread):
+    """Writes heartbeat and progress of a running stage; reads the cancel flag."""
+
+    def __init__(self, runner: Runner, job_id: int, stage: str) -> None:
+        super().__init__(name=f"monitor-{job_id}", daemon=True)
+        self.runner, self.job_id, self.stage = runner, job_id, stage
+        self.fraction: float | None = None
+        self.cancel = False
+        self.halt = threading.Event()
+
+    def report(self, fraction: float) -> None:
+        self.fraction = fraction
+
+    def canceled(self) -> bool:
+        return self.cancel
+
+    def run(self) -> None:
+        while not self.halt.wait(jobs.HEARTBEAT_S):
+            try:
+                with transaction(self.runner.sessions) as session:
+                    self.cancel = jobs.beat(session, self.job_id, self.runner.worker, self.stage, self.fraction)
+            except TRANSIENT:  # the database is away for a moment: the next beat tries again
+                logger.warning("heartbeat failed", extra={"job_id": self.job_id})
+
+    def stop(self) -> None:
+        self.halt.set()
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _hint(stage: str) -> str:
+    return {"reconstruct": "check the photos (overlap, focus, texture) or upload a point cloud instead",
+            "traits": "check that the cloud is of one plant, in metres, with some ground around the pot",
+            "fruit": "check that the cloud is of one fruit on a table"}.get(stage, "check the capture's uploads")
