@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import sys
 
@@ -27,6 +28,9 @@ def main(argv: list[str] | None = None) -> int:
     except PhenoMVSError as exc:
         print(f"phenomvs: error: {exc}", file=sys.stderr)
         return 1
+    except BrokenPipeError:  # output piped into `head` and the like: not an error
+        sys.stdout = open(os.devnull, "w")
+        return 0
     except OSError as exc:  # cannot write --out, a folder where a file should be ...
         print(f"phenomvs: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
         return 1
