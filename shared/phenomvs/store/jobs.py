@@ -16,6 +16,7 @@ from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
 from phenomvs.store.models import Artifact, Job, JobState, Observation, utcnow
+from phenomvs.store.queue import queue_for
 
 #: How often a running stage's worker writes its heartbeat (s), and when a heartbeat counts as stale.
 HEARTBEAT_S = 2.0
@@ -135,6 +136,7 @@ def complete_stage(session: Session, job: Job, stage: str, artifacts: list[Artif
     else:
         job.state = JobState.queued
         job.current_stage = following
+        job.queue = queue_for(following)
         job.worker = None
     return following
 
@@ -180,8 +182,6 @@ def orphaned_jobs(session: Session, empty_queues: set[str], now: datetime | None
 
     Re-sending their next stage is safe: :func:`claim_stage` ignores duplicates.
     """
-    from phenomvs.store.queue import queue_for
-
     now = now or utcnow()
     found = []
     running_or_queued = select(Job).where(Job.state.in_([JobState.running, JobState.queued])).order_by(Job.id)

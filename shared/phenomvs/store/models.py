@@ -185,6 +185,10 @@ class Job(Base):
     queue: Mapped[str] = mapped_column(String(32), default="traits")
     progress: Mapped[float] = mapped_column(Float, default=0.0)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
+    # The worker running the current stage and its last sign of life: a new worker takes over a
+    # job whose heartbeat is stale (its worker was killed), and leaves alone one that is fresh.
+    worker: Mapped[str | None] = mapped_column(String(255))
+    heartbeat_at: Mapped[datetime | None]
     cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
     error: Mapped[dict | None]
     log: Mapped[list] = mapped_column(default=list)

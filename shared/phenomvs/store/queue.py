@@ -41,7 +41,7 @@ def make_celery(settings: ServiceSettings, name: str = "phenomvs") -> Celery:
         worker_prefetch_multiplier=1,
         task_time_limit=settings.job_time_limit_s,
         task_soft_time_limit=max(settings.job_time_limit_s - SOFT_LIMIT_MARGIN_S, 1),
-        broker_transport_options={"visibility_timeout": settings.job_time_limit_s * 2},
+        broker_transport_options=_transport_options(settings),
         broker_connection_retry_on_startup=True,
         task_default_queue="traits",
         task_routes={RUN_STAGE: {"queue": "traits"}},
@@ -49,6 +49,15 @@ def make_celery(settings: ServiceSettings, name: str = "phenomvs") -> Celery:
         worker_send_task_events=False,
     )
     return app
+
+
+def _transport_options(settings: ServiceSettings) -> dict:
+    # Redis hands an unacknowledged message to another worker after the visibility timeout: keep it
+    # above the longest job. (kombu's SQLAlchemy transport passes its options to create_engine,
+    # which refuses unknown ones; it has no visibility timeout.)
+    if settings.broker_url.startswith(("redis://", "rediss://")):
+        return {"visibility_timeout": settings.job_time_limit_s * 2}
+    return {}
 
 
 @lru_cache(maxsize=8)

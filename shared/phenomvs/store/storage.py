@@ -94,3 +94,24 @@ class LocalStorage:
             return True
         except OSError:
             return False
+
+    def move_in(self, key: str, source: Path) -> StoredFile:
+        """Move the local file ``source`` (on the same file system, e.g. a staging folder under the root)
+        to ``key``, atomically; its SHA-256 is computed on the way. An existing ``key`` is replaced."""
+        digest, size = hashlib.sha256(), 0
+        with open(source, "rb") as handle:
+            while chunk := handle.read(1 << 20):
+                digest.update(chunk)
+                size += len(chunk)
+        final = self.path(key)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(source, final)
+        return StoredFile(key, size, digest.hexdigest())
+
+    def staging(self) -> tuple[str, Path]:
+        """A fresh, empty staging folder under the root (key and path): uploads land here until checked,
+        then move in with :meth:`move_in`; ``delete_prefix(key)`` removes whatever is left."""
+        key = f"tmp/uploads/{uuid.uuid4().hex}"
+        folder = self.path(key)
+        folder.mkdir(parents=True)
+        return key, folder

@@ -1,0 +1,76 @@
+"""The FastAPI application: ``create_app(settings)``; every route under ``/api/v1`` needs an API key
+except ``/healthz``, ``/readyz`` and ``/metrics`` (and the OpenAPI docs)."""
+
+from __future__ import annotations
+
+from contextlib import asynccontextmanager
+
+from fastapi import APIRouter, FastAPI
+from prometheus_client import CollectorRegistry
+
+from phenomvs.store.db import make_engine, session_factory
+from phenomvs.store.settings import ServiceSettings
+from phenomvs.store.storage import LocalStorage
+from phenomvs_api import errors
+from phenomvs_api.limits import BodyLimit
+from phenomvs_api.routers import (
+    artifacts,
+    captures,
+    environment,
+    growth,
+    health,
+    jobs,
+    keys,
+    members,
+    metrics,
+    observations,
+    plants,
+    projects,
+    validation,
+)
+
+API_PREFIX = "/api/v1"
+DESCRIPTION = """PhenoMVS as a service: upload photo sets (or point clouds) of plants, run jobs that
+reconstruct and measure them, and read trait time series.
+
+* **Auth**: `Authorization: Bearer <API key>` (or `X-API-Key`); `/healthz`, `/readyz` and `/metrics` need none.
+* **Roles per project**: viewers read, members upload and run jobs, admins manage members. Another
+  project's objects answer 404.
+* **Errors**: every 4xx/5xx has the body `{"error": {"code", "message", "detail"}}`.
+* **Lists**: `limit` and `cursor` (pass `next_cursor` back); **creates** accept `Idempotency-Key`.
+* **Units**: SI (metres) as in TRAITS.md; times ISO 8601 UTC.
+"""
+
+
+def create_app(settings: ServiceSettings | None = None) -> FastAPI:
+    settings = settings or ServiceSettings.from_env()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        engine = make_engine(settings.database_url)
+        app.state.engine = engine
+        app.state.sessions = session_factory(engine)
+        try:
+            yield
+        finally:
+            engine.dispose()
+
+    app = FastAPI(title="PhenoMVS", version="1", description=DESCRIPTION, lifespan=lifespan,
+                  openapi_url=f"{API_PREFIX}/openapi.json", docs_url=f"{API_PREFIX}/docs", redoc_url=None)
+    app.state.settings = settings
+    app.state.storage = LocalStorage(settings.storage_dir)
+    registry = CollectorRegistry()
+    registry.register(metrics.ServiceCollector(app))
+    app.state.metrics = registry
+    errors.install(app)
+
+    app.include_router(health.router)
+    app.include_router(metrics.router)
+    api = APIRouter(prefix=API_PREFIX)
+    api.include_router(health.router)
+    for module in (keys, projects, members, plants, captures, jobs, artifacts, observations, environment, growth,
+                   validation):
+        api.include_router(module.router)
+    app.include_router(api)
+    app.add_middleware(BodyLimit)
+    return app

@@ -1,0 +1,141 @@
+"""Dependencies of the routes: the database session, the caller (from an API key), project roles, pages."""
+
+from __future__ import annotations
+
+import base64
+import binascii
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Annotated
+
+from fastapi import Depends, Query, Request
+from sqlalchemy import Select
+from sqlalchemy.orm import Session, sessionmaker
+
+from phenomvs.store import auth
+from phenomvs.store.access import ProjectAccess, project_access
+from phenomvs.store.models import ApiKey, Role, User
+from phenomvs.store.settings import ServiceSettings
+from phenomvs.store.storage import LocalStorage
+from phenomvs_api.errors import ApiError
+
+
+def settings(request: Request) -> ServiceSettings:
+    return request.app.state.settings
+
+
+def storage(request: Request) -> LocalStorage:
+    return request.app.state.storage
+
+
+def session(request: Request) -> Iterator[Session]:
+    """A session per request; routes commit what they change, anything else is rolled back."""
+    factory: sessionmaker[Session] = request.app.state.sessions
+    with factory() as db:
+        yield db
+
+
+DB = Annotated[Session, Depends(session)]
+
+
+def _presented_key(request: Request) -> str | None:
+    header = request.headers.get("authorization")
+    if header:
+        scheme, _, value = header.partition(" ")
+        if scheme.lower() != "bearer" or not value.strip():
+            raise ApiError(401, "unauthorized", "the Authorization header must read 'Bearer <API key>'",
+                           headers={"WWW-Authenticate": "Bearer"})
+        return value.strip()
+    return request.headers.get("x-api-key")
+
+
+@dataclass(frozen=True)
+class Caller:
+    user: User
+    key: ApiKey
+
+
+def caller(request: Request, db: DB) -> Caller:
+    """The user whose API key the request carries (``Authorization: Bearer <key>`` or ``X-API-Key``); else 401."""
+    presented = _presented_key(request)
+    if not presented:
+        raise ApiError(401, "unauthorized", "an API key is needed: send 'Authorization: Bearer <key>'",
+                       headers={"WWW-Authenticate": "Bearer"})
+    key = auth.authenticate(db, presented)
+    if key is None:
+        raise ApiError(401, "unauthorized", "the API key is unknown or revoked",
+                       headers={"WWW-Authenticate": 'Bearer error="invalid_token"'})
+    if db.dirty:  # last_used_at moved on
+        db.commit()
+    request.state.user_id = key.user_id
+    return Caller(key.user, key)
+
+
+CurrentCaller = Annotated[Caller, Depends(caller)]
+
+
+def superuser(who: CurrentCaller) -> Caller:
+    if not who.user.is_superuser:
+        raise ApiError(403, "forbidden", "this needs a superuser key")
+    return who
+
+
+Superuser = Annotated[Caller, Depends(superuser)]
+
+
+def _role(needed: Role):
+    def dependency(project_id: int, who: CurrentCaller, db: DB) -> ProjectAccess:
+        return project_access(db, who.user, project_id, needed)
+
+    dependency.__name__ = f"require_{needed.value}"
+    dependency.needed_role = needed  # read by the authorization test and the docs
+    return dependency
+
+
+require_viewer = _role(Role.viewer)
+require_member = _role(Role.member)
+require_admin = _role(Role.admin)
+Viewer = Annotated[ProjectAccess, Depends(require_viewer)]
+Member = Annotated[ProjectAccess, Depends(require_member)]
+Admin = Annotated[ProjectAccess, Depends(require_admin)]
+
+
+# ----------------------------------------------------------------- pagination
+
+@dataclass(frozen=True)
+class PageParams:
+    limit: int
+    cursor: str | None
+
+
+def page_params(limit: Annotated[int, Query(ge=1, le=1000, description="items per page")] = 100,
+                cursor: Annotated[str | None, Query(max_length=64, description="next_cursor of the previous page")]
+                = None) -> PageParams:
+    return PageParams(limit, cursor)
+
+
+Paging = Annotated[PageParams, Depends(page_params)]
+
+
+def _decode_cursor(cursor: str) -> int:
+    try:
+        value = int(base64.urlsafe_b64decode(cursor.encode() + b"=" * (-len(cursor) % 4)).decode())
+    except (ValueError, binascii.Error, UnicodeDecodeError):
+        raise ApiError(400, "bad_request", "invalid cursor: pass the next_cursor of the previous page") from None
+    return value
+
+
+def _encode_cursor(value: int) -> str:
+    return base64.urlsafe_b64encode(str(value).encode()).decode().rstrip("=")
+
+
+def paginate(db: Session, statement: Select, id_column, page: PageParams, *, newest_first: bool = False) -> tuple[list, str | None]:
+    """Keyset pagination on an integer id: stable while rows are added, O(limit) per page."""
+    if page.cursor:
+        after = _decode_cursor(page.cursor)
+        statement = statement.where(id_column < after if newest_first else id_column > after)
+    statement = statement.order_by(id_column.desc() if newest_first else id_column).limit(page.limit + 1)
+    rows = list(db.scalars(statement))
+    more = len(rows) > page.limit
+    rows = rows[:page.limit]
+    return rows, (_encode_cursor(rows[-1].id) if more and rows else None)

@@ -1,0 +1,205 @@
+"""Captures: one photo set or point cloud of one plant at one time, and their uploads."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from sqlalchemy import select
+
+from phenomvs.store.access import Conflict, get_in_project
+from phenomvs.store.models import Artifact, Capture, CaptureSource, Job, JobState, Plant
+from phenomvs.store.times import as_utc
+from phenomvs_api import intake, streaming
+from phenomvs_api.deps import DB, Member, Paging, Viewer, paginate, settings, storage
+from phenomvs_api.errors import responses
+from phenomvs_api.idempotency import created, idempotency, request_digest
+from phenomvs_api.schemas import ArtifactOut, CaptureCreate, CaptureOut, Page, UploadOut
+
+router = APIRouter(prefix="/projects/{project_id}/captures", tags=["captures"], responses=responses(401, 404, 422))
+
+_MULTIPART = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "multipart/form-data": {"schema": {
+                "type": "object",
+                "properties": {
+                    "group": {"type": "string", "description": "group of the files after it (default: the "
+                              "folder in the file name, else 'default')"},
+                    "files": {"type": "array", "items": {"type": "string", "format": "binary"},
+                              "description": "JPEG/PNG/TIFF images or zips of them (any field name)"},
+                }}},
+            "application/zip": {"schema": {"type": "string", "format": "binary"}},
+        },
+    },
+    "parameters": [{"name": "Idempotency-Key", "in": "header", "required": False, "schema": {"type": "string"}},
+                   {"name": "filename", "in": "query", "required": False, "schema": {"type": "string"},
+                    "description": "name of a raw (non-multipart) body"}],
+}
+_CLOUD = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "multipart/form-data": {"schema": {"type": "object", "properties": {
+                "file": {"type": "string", "format": "binary",
+                         "description": "one .ply .pcd .las .laz .xyz .txt .csv or .pts file"}}}},
+            "application/octet-stream": {"schema": {"type": "string", "format": "binary"}},
+        },
+    },
+    "parameters": _MULTIPART["parameters"],
+}
+
+
+def artifact_out(row: Artifact) -> ArtifactOut:
+    return ArtifactOut.model_validate(row).model_copy(
+        update={"url": f"/api/v1/projects/{row.project_id}/artifacts/{row.id}/content"})
+
+
+def artifact_paths(db, capture_ids: list[int]) -> list[str]:
+    if not capture_ids:
+        return []
+    return list(db.scalars(select(Artifact.path).where(Artifact.capture_id.in_(capture_ids))))
+
+
+def delete_files(request: Request, project_id: int, capture_ids: list[int], paths: list[str]) -> None:
+    """Remove the files of deleted captures (after their rows are gone: orphans are harmless, dangling rows not)."""
+    store = storage(request)
+    for path in paths:
+        store.delete(path)
+    for capture_id in capture_ids:
+        store.delete_prefix(f"projects/{project_id}/captures/{capture_id}")
+
+
+@router.post("", status_code=201, summary="Create a capture of a plant", response_model=CaptureOut,
+             responses=responses(403))
+def create_capture(body: CaptureCreate, request: Request, access: Member, db: DB):
+    idem = idempotency(request, db, access.user.id)
+    if (replay := idem.replay(request_digest(request, body))) is not None:
+        return replay
+    plant = get_in_project(db, Plant, body.plant_id, access.project.id, "plant")
+    capture = Capture(project_id=access.project.id, plant_id=plant.id, captured_at=body.captured_at, kind=body.kind,
+                      source=body.source, groups={} if body.source == CaptureSource.photos else None,
+                      notes=body.notes)
+    db.add(capture)
+    db.flush()
+    answer = created(201, CaptureOut.model_validate(capture), idem,
+                     f"/api/v1/projects/{access.project.id}/captures/{capture.id}")
+    db.commit()
+    return answer
+
+
+@router.get("", summary="List captures, newest capture time last", response_model=Page[CaptureOut])
+def list_captures(access: Viewer, db: DB, page: Paging,
+                  plant_id: Annotated[int | None, Query(description="only this plant's")] = None,
+                  from_: Annotated[datetime | None, Query(alias="from", description="captured at or after")] = None,
+                  to: Annotated[datetime | None, Query(description="captured at or before")] = None):
+    statement = select(Capture).where(Capture.project_id == access.project.id)
+    if plant_id is not None:
+        statement = statement.where(Capture.plant_id == plant_id)
+    if from_ is not None:
+        statement = statement.where(Capture.captured_at >= as_utc(from_))
+    if to is not None:
+        statement = statement.where(Capture.captured_at <= as_utc(to))
+    rows, cursor = paginate(db, statement, Capture.id, page)
+    return Page(items=[CaptureOut.model_validate(c) for c in rows], next_cursor=cursor)
+
+
+@router.get("/{capture_id}", summary="Get a capture", response_model=CaptureOut)
+def get_capture(capture_id: int, access: Viewer, db: DB):
+    return CaptureOut.model_validate(get_in_project(db, Capture, capture_id, access.project.id, "capture"))
+
+
+@router.delete("/{capture_id}", status_code=204, summary="Delete a capture with its files, jobs and observations",
+               responses=responses(403, 409))
+def delete_capture(capture_id: int, access: Member, db: DB, request: Request):
+    capture = get_in_project(db, Capture, capture_id, access.project.id, "capture")
+    busy = db.scalar(select(Job.id).where(Job.capture_id == capture.id,
+                                          Job.state.in_([JobState.queued, JobState.running])).limit(1))
+    if busy is not None:
+        raise Conflict(f"job {busy} of this capture is queued or running: cancel it first")
+    paths = artifact_paths(db, [capture.id])
+    db.delete(capture)
+    db.commit()
+    delete_files(request, access.project.id, [capture_id], paths)
+    return Response(status_code=204)
+
+
+@router.get("/{capture_id}/artifacts", summary="List a capture's files: its uploads, or with ?jobs=true also "
+            "every job's outputs", response_model=Page[ArtifactOut])
+def list_capture_artifacts(capture_id: int, access: Viewer, db: DB, page: Paging,
+                           jobs: Annotated[bool, Query(description="include the outputs of its jobs")] = False):
+    capture = get_in_project(db, Capture, capture_id, access.project.id, "capture")
+    statement = select(Artifact).where(Artifact.capture_id == capture.id)
+    if not jobs:
+        statement = statement.where(Artifact.job_id.is_(None))
+    rows, cursor = paginate(db, statement, Artifact.id, page)
+    return Page(items=[artifact_out(a) for a in rows], next_cursor=cursor)
+
+
+async def _upload(request: Request, access, db, capture_id: int, source: CaptureSource):
+    """Shared body of the two upload routes: receive, replay or check, store all or nothing."""
+    capture = await run_in_threadpool(get_in_project, db, Capture, capture_id, access.project.id, "capture")
+    if capture.source != source:
+        raise Conflict(f"capture {capture_id} is a {capture.source.value} capture: upload "
+                       f"{'photos to …/photos' if capture.source == CaptureSource.photos else 'a cloud to …/cloud'}")
+    config, store = settings(request), storage(request)
+    idem = idempotency(request, db, access.user.id)
+    staging_key, staging = store.staging()
+    try:
+        received = await streaming.receive(request, staging, max_bytes=config.max_upload_bytes,
+                                           max_files=config.max_images,
+                                           default_name=None)
+        replay = await run_in_threadpool(idem.replay, request_digest(request, f"sha256:{received.sha256}"))
+        if replay is not None:
+            return replay
+
+        def check_and_store():
+            if source == CaptureSource.photos:
+                files, skipped = intake.check_photos(received, staging, config)
+                rows = intake.store(db, store, capture, files, config.max_images)
+            else:
+                if db.scalar(select(Artifact.id).where(Artifact.capture_id == capture.id, Artifact.kind == "cloud",
+                                                       Artifact.job_id.is_(None))) is not None:
+                    raise Conflict(f"capture {capture.id} already has its cloud; make a new capture for another")
+                rows, skipped = intake.store(db, store, capture, [intake.check_cloud_upload(received)]), []
+            body = UploadOut(capture=CaptureOut.model_validate(capture), added=[artifact_out(r) for r in rows],
+                             skipped=skipped)
+            answer = created(201, body, idem)
+            try:
+                db.commit()
+            except BaseException:
+                db.rollback()
+                intake.unstore(store, rows)
+                raise
+            return answer
+
+        return await run_in_threadpool(check_and_store)
+    except BaseException:
+        await run_in_threadpool(db.rollback)
+        raise
+    finally:
+        store.delete_prefix(staging_key)
+
+
+@router.post("/{capture_id}/photos", status_code=201, response_model=UploadOut, openapi_extra=_MULTIPART,
+             summary="Upload photos: many images and/or zips of images in one multipart request",
+             description="Each file is checked by content (JPEG, PNG or TIFF; decodable; at most "
+                         "PHENOMVS_MAX_IMAGE_PIXELS pixels); zips are extracted safely. The body is refused "
+                         "with 413 as soon as it passes PHENOMVS_MAX_UPLOAD_BYTES. All files are stored, or none.",
+             responses=responses(403, 409, 413, 415))
+async def upload_photos(capture_id: int, request: Request, access: Member, db: DB):
+    return await _upload(request, access, db, capture_id, CaptureSource.photos)
+
+
+@router.post("/{capture_id}/cloud", status_code=201, response_model=UploadOut, openapi_extra=_CLOUD,
+             summary="Upload the point cloud of a cloud capture (PLY, PCD, LAS/LAZ or text)",
+             description="The file is read in full: a header that does not match the data, or a cloud with "
+                         "no finite point, is refused with 422.",
+             responses=responses(403, 409, 413, 415))
+async def upload_cloud(capture_id: int, request: Request, access: Member, db: DB):
+    return await _upload(request, access, db, capture_id, CaptureSource.cloud)
+
+

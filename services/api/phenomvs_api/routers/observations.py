@@ -1,0 +1,101 @@
+"""Results: a job's traits (the TRAITS.md result object) and trait time series, as JSON or CSV."""
+
+from __future__ import annotations
+
+import json
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Query, Request, Response
+from fastapi.responses import StreamingResponse
+from sqlalchemy import select
+
+from phenomvs.errors import PhenoMVSError
+from phenomvs.store.access import NotFound, get_in_project
+from phenomvs.store.models import Artifact, Job, Observation, Plant
+from phenomvs.store.series import SeriesQuery, csv_lines, group_series, observation_rows
+from phenomvs.traits.result import TRAIT_KEYS
+from phenomvs_api.deps import DB, Viewer, storage
+from phenomvs_api.errors import responses
+from phenomvs_api.schemas import SeriesOut
+
+router = APIRouter(tags=["results"], responses=responses(401, 404, 422))
+RESULT_NAMES = ("traits.json", "fruit.json")
+TraitParam = Annotated[list[str] | None, Query(description="trait key(s) of TRAITS.md, e.g. plant_height (repeat)",
+                                               max_length=50)]
+FromParam = Annotated[datetime | None, Query(alias="from", description="captured at or after (ISO 8601)")]
+ToParam = Annotated[datetime | None, Query(description="captured at or before (ISO 8601)")]
+FormatParam = Annotated[Literal["json", "csv"] | None, Query(description="json or csv (else from Accept)")]
+
+_CSV_RESPONSE = {200: {"content": {"text/csv": {"schema": {"type": "string"}}},
+                       "description": "JSON series, or CSV rows (format=csv or Accept: text/csv)"}}
+
+
+@router.get("/projects/{project_id}/jobs/{job_id}/traits", summary="A job's traits: the TRAITS.md result object",
+            response_model=dict[str, Any])
+def job_traits(job_id: int, request: Request, access: Viewer, db: DB):
+    job = get_in_project(db, Job, job_id, access.project.id, "job")
+    artifact = db.scalar(select(Artifact).where(Artifact.job_id == job.id, Artifact.name.in_(RESULT_NAMES))
+                         .order_by(Artifact.id.desc()).limit(1))
+    if artifact is None:
+        raise NotFound(f"job {job.id} has no traits yet (it is {job.state.value})")
+    path = storage(request).path(artifact.path)
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        raise NotFound(f"the traits file of job {job.id} is missing or unreadable") from None
+
+
+def _check_traits(db, project_id: int, traits: list[str] | None) -> tuple[str, ...] | None:
+    """Refuse a trait that neither TRAITS.md nor this project's observations know (a typo, most likely)."""
+    if not traits:
+        return None
+    for trait in traits:
+        known = trait in TRAIT_KEYS or trait.split(".", 1)[0] in TRAIT_KEYS
+        if not known and db.scalar(select(Observation.id).where(Observation.project_id == project_id,
+                                                                Observation.trait == trait).limit(1)) is None:
+            raise PhenoMVSError(f"unknown trait {trait!r}; traits are {', '.join(TRAIT_KEYS)}")
+    return tuple(traits)
+
+
+def _wants_csv(request: Request, fmt: str | None) -> bool:
+    if fmt is not None:
+        return fmt == "csv"
+    accept = request.headers.get("accept", "")
+    return "text/csv" in accept and "application/json" not in accept
+
+
+def _answer(request: Request, db, query: SeriesQuery, fmt: str | None, filename: str):
+    rows = observation_rows(db, query)
+    if _wants_csv(request, fmt):
+        return StreamingResponse(csv_lines(rows), media_type="text/csv; charset=utf-8",
+                                 headers={"Content-Disposition": f'attachment; filename="{filename}.csv"'})
+    # Built by hand and sent as is: the response model documents it, but validating 10^5 points
+    # through pydantic would cost seconds.
+    series = group_series(rows)
+    for item in series:
+        for point in item["points"]:
+            point["captured_at"] = point["captured_at"].isoformat().replace("+00:00", "Z")
+    return Response(json.dumps({"project_id": query.project_id, "series": series}, separators=(",", ":")),
+                    media_type="application/json")
+
+
+@router.get("/projects/{project_id}/plants/{plant_id}/series", summary="Trait time series of one plant",
+            response_model=SeriesOut, responses=_CSV_RESPONSE)
+def plant_series(plant_id: int, request: Request, access: Viewer, db: DB, trait: TraitParam = None,
+                 from_: FromParam = None, to: ToParam = None, format: FormatParam = None):
+    plant = get_in_project(db, Plant, plant_id, access.project.id, "plant")
+    query = SeriesQuery(access.project.id, plant_ids=(plant.id,),
+                        traits=_check_traits(db, access.project.id, trait), start=from_, end=to)
+    return _answer(request, db, query, format, f"plant-{plant.id}-series")
+
+
+@router.get("/projects/{project_id}/series", summary="Trait time series of every plant in the project",
+            response_model=SeriesOut, responses=_CSV_RESPONSE)
+def project_series(request: Request, access: Viewer, db: DB, trait: TraitParam = None,
+                   plant_id: Annotated[list[int] | None, Query(description="only these plants (repeat)",
+                                                               max_length=1000)] = None,
+                   from_: FromParam = None, to: ToParam = None, format: FormatParam = None):
+    query = SeriesQuery(access.project.id, plant_ids=tuple(plant_id) if plant_id else None,
+                        traits=_check_traits(db, access.project.id, trait), start=from_, end=to)
+    return _answer(request, db, query, format, f"project-{access.project.id}-series")

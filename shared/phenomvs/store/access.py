@@ -1,0 +1,71 @@
+"""Project scoping: who may see and change what.
+
+Every object (plant, capture, job, artifact, observation) belongs to one project. A user who is not
+a member of a project gets "not found" for it and for everything in it, exactly as for an id that
+does not exist, so ids of other projects leak nothing; a member whose role is too low gets
+"forbidden". Superusers act as admins of every project.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TypeVar
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from phenomvs.errors import PhenoMVSError
+from phenomvs.store.models import Membership, Project, Role, User
+
+ROLE_RANK = {Role.viewer: 1, Role.member: 2, Role.admin: 3}
+T = TypeVar("T")
+
+
+class NotFound(PhenoMVSError):
+    code = "not_found"
+
+
+class Forbidden(PhenoMVSError):
+    code = "forbidden"
+
+
+class Conflict(PhenoMVSError):
+    code = "conflict"
+
+
+@dataclass(frozen=True)
+class ProjectAccess:
+    project: Project
+    user: User
+    role: Role
+
+    def at_least(self, role: Role) -> bool:
+        return ROLE_RANK[self.role] >= ROLE_RANK[role]
+
+
+def user_role(session: Session, user: User, project_id: int) -> Role | None:
+    """The role of ``user`` in the project (admin for superusers), None when not a member."""
+    if user.is_superuser:
+        return Role.admin
+    return session.scalar(select(Membership.role).where(Membership.user_id == user.id,
+                                                        Membership.project_id == project_id))
+
+
+def project_access(session: Session, user: User, project_id: int, needed: Role = Role.viewer) -> ProjectAccess:
+    """The project and the user's role in it, if at least ``needed``; NotFound for non-members."""
+    project = session.get(Project, project_id)
+    role = user_role(session, user, project_id) if project is not None else None
+    if project is None or role is None:
+        raise NotFound(f"project {project_id} not found")
+    access = ProjectAccess(project, user, role)
+    if not access.at_least(needed):
+        raise Forbidden(f"this needs the {needed.value} role in project {project_id}; you are {role.value}")
+    return access
+
+
+def get_in_project(session: Session, model: type[T], object_id: int, project_id: int, what: str) -> T:
+    """The ``model`` row ``object_id`` if it belongs to the project, else NotFound."""
+    row = session.get(model, object_id)
+    if row is None or getattr(row, "project_id") != project_id:
+        raise NotFound(f"{what} {object_id} not found in project {project_id}")
+    return row

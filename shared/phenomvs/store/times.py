@@ -1,0 +1,14 @@
+"""Timezone-aware UTC times: what the database stores and the API speaks."""
+
+from __future__ import annotations
+
+from datetime import datetime, timezone
+
+
+def as_utc(value: datetime | None) -> datetime | None:
+    """``value`` in UTC; a naive time is taken as UTC already (SQLite returns stored times naive)."""
+    if value is None:
+        return None
+    if value.tzinfo is None:
+        return value.replace(tzinfo=timezone.utc)
+    return value.astimezone(timezone.utc)

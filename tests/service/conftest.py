@@ -1,0 +1,176 @@
+"""Fixtures of the service tests: real databases (SQLite and Postgres) migrated with Alembic, the app on a
+temporary storage directory, an admin key and helpers for users, keys and roles.
+
+Postgres: a fresh database per test session on 127.0.0.1:5432 (user ``root``, trust auth), dropped at
+the end. Where no Postgres answers, its tests are skipped with the reason, unless
+``PHENOMVS_REQUIRE_SERVICES=1`` (CI), which makes them fail instead.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import text
+
+from phenomvs.store import auth, migrate
+from phenomvs.store.db import make_engine, session_factory, transaction
+from phenomvs.store.models import Membership, Role
+from phenomvs.store.settings import MiB, ServiceSettings
+
+PG_HOST, PG_PORT, PG_USER = os.environ.get("PHENOMVS_TEST_PG_HOST", "127.0.0.1"), 5432, "root"
+REQUIRE_SERVICES = os.environ.get("PHENOMVS_REQUIRE_SERVICES") == "1"
+
+
+def postgres_admin_conninfo() -> str:
+    return f"host={PG_HOST} port={PG_PORT} user={PG_USER} dbname=postgres connect_timeout=3"
+
+
+def postgres_available() -> str | None:
+    """None when Postgres answers, else why not."""
+    import psycopg
+
+    try:
+        with psycopg.connect(postgres_admin_conninfo()):
+            return None
+    except Exception as exc:  # noqa: BLE001 - any failure to connect
+        return f"no Postgres on {PG_HOST}:{PG_PORT} as {PG_USER} ({' '.join(str(exc).split())[:120]})"
+
+
+def skip_or_fail_without_postgres() -> None:
+    reason = postgres_available()
+    if reason is None:
+        return
+    if REQUIRE_SERVICES:
+        pytest.fail(f"PHENOMVS_REQUIRE_SERVICES=1 but {reason}")
+    pytest.skip(reason)
+
+
+def create_postgres_database(prefix: str = "phenomvs_test") -> tuple[str, str]:
+    """A fresh empty database: (name, SQLAlchemy URL)."""
+    import psycopg
+
+    name = f"{prefix}_{os.getpid()}_{uuid.uuid4().hex[:8]}"
+    with psycopg.connect(postgres_admin_conninfo(), autocommit=True) as connection:
+        connection.execute(f'CREATE DATABASE "{name}"')
+    return name, f"postgresql+psycopg://{PG_USER}@{PG_HOST}:{PG_PORT}/{name}"
+
+
+def drop_postgres_database(name: str) -> None:
+    import psycopg
+
+    with psycopg.connect(postgres_admin_conninfo(), autocommit=True) as connection:
+        connection.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+@pytest.fixture(scope="session", params=["sqlite", "postgres"])
+def migrated_url(request, tmp_path_factory):
+    """A database migrated to head by Alembic, one per backend for the whole session."""
+    if request.param == "sqlite":
+        url = f"sqlite:///{tmp_path_factory.mktemp('db') / 'phenomvs.db'}"
+        migrate.upgrade(url)
+        yield url
+        return
+    skip_or_fail_without_postgres()
+    name, url = create_postgres_database()
+    try:
+        migrate.upgrade(url)
+        yield url
+    finally:
+        drop_postgres_database(name)
+
+
+@pytest.fixture(scope="session")
+def _engines():
+    engines = {}
+    yield engines
+    for engine in engines.values():
+        engine.dispose()
+
+
+@pytest.fixture
+def db_url(migrated_url, _engines):
+    """The backend's database, emptied before the test (faster than migrating per test)."""
+    engine = _engines.get(migrated_url) or _engines.setdefault(migrated_url, make_engine(migrated_url))
+    with engine.begin() as connection:
+        tables = [t.name for t in reversed(migrate.load_models().sorted_tables)]
+        if engine.dialect.name == "postgresql":
+            connection.execute(text(f"TRUNCATE {', '.join(tables)} RESTART IDENTITY CASCADE"))
+        else:
+            for table in tables:
+                connection.execute(text(f"DELETE FROM {table}"))
+            connection.execute(text("DELETE FROM sqlite_sequence")) if engine.dialect.has_table(
+                connection, "sqlite_sequence") else None
+    return migrated_url
+
+
+@pytest.fixture
+def sessions(db_url, _engines):
+    return session_factory(_engines[db_url])
+
+
+@pytest.fixture
+def settings(tmp_path: Path, db_url: str) -> ServiceSettings:
+    """Small caps so the oversize and bomb tests need only small inputs."""
+    # The embedded broker (kombu's SQLAlchemy transport on SQLite) unless PHENOMVS_TEST_BROKER_URL names another.
+    broker = os.environ.get("PHENOMVS_TEST_BROKER_URL") or f"sqla+sqlite:///{tmp_path}/broker.db"
+    return ServiceSettings(state_dir=tmp_path, database_url=db_url, broker_url=broker,
+                           storage_dir=tmp_path / "storage", max_upload_bytes=4 * MiB, max_image_pixels=2_000_000,
+                           max_images=40, max_zip_entries=12, max_zip_ratio=50)
+
+
+@pytest.fixture
+def app(settings):
+    from phenomvs_api.app import create_app
+
+    return create_app(settings)
+
+
+@pytest.fixture
+def client(app):
+    with TestClient(app, raise_server_exceptions=False) as test_client:
+        yield test_client
+
+
+@dataclass
+class Account:
+    user_id: int
+    key: str
+
+    @property
+    def headers(self) -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.key}"}
+
+
+class Accounts:
+    """Users with keys and roles, made straight in the database (the API's own user routes are tested apart)."""
+
+    def __init__(self, sessions) -> None:
+        self.sessions = sessions
+        with transaction(sessions) as session:
+            key = auth.ensure_admin(session)
+            admin = auth.authenticate(session, key).user_id
+        self.admin = Account(admin, key)
+
+    def user(self, name: str | None = None, *, project_id: int | None = None, role: Role | str | None = None) -> Account:
+        with transaction(self.sessions) as session:
+            user = auth.create_user(session, name or f"user-{uuid.uuid4().hex[:8]}")
+            key = auth.create_key(session, user).secret
+            if project_id is not None and role is not None:
+                session.add(Membership(user_id=user.id, project_id=project_id, role=Role(role)))
+            return Account(user.id, key)
+
+
+@pytest.fixture
+def accounts(sessions) -> Accounts:
+    return Accounts(sessions)
+
+
+def stored_files(settings: ServiceSettings) -> list[str]:
+    """Every file under the storage root, staging included (relative POSIX paths)."""
+    root = settings.storage_dir
+    return sorted(p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file()) if root.exists() else []

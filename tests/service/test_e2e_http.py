@@ -1,0 +1,146 @@
+"""End to end over real HTTP: ``phenomvs serve`` (uvicorn and a Celery worker, as ``make run`` starts them)
+takes a twin plant's cloud, runs its job to ``succeeded`` and serves traits that match the twin's truth.
+
+Run on the embedded defaults (SQLite, kombu's SQLAlchemy broker, local storage) and on Postgres and Redis.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+
+import httpx
+import pytest
+
+from phenomvs.cloud.io import write_cloud
+from phenomvs.synth import make_twin
+
+pytestmark = pytest.mark.slow
+
+POSTGRES = "host=127.0.0.1 port=5432 user=root dbname=postgres"
+REDIS = "redis://127.0.0.1:6379/12"
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def _missing(reason: str):
+    if os.environ.get("PHENOMVS_REQUIRE_SERVICES") == "1":
+        pytest.fail(reason)
+    pytest.skip(reason)
+
+
+@pytest.fixture(params=["embedded", "postgres-redis"])
+def backend(request, tmp_path):
+    """Environment variables of the service for one backend (nothing for the embedded defaults)."""
+    if request.param == "embedded":
+        yield {}
+        return
+    import psycopg
+    import redis
+
+    name = f"phenomvs_e2e_{uuid.uuid4().hex[:8]}"
+    try:
+        redis.Redis.from_url(REDIS, socket_connect_timeout=2).flushdb()
+        with psycopg.connect(POSTGRES, autocommit=True, connect_timeout=3) as connection:
+            connection.execute(f'CREATE DATABASE "{name}"')
+    except (psycopg.OperationalError, redis.exceptions.ConnectionError) as exc:
+        _missing(f"PostgreSQL or Redis on 127.0.0.1 is not reachable ({exc})")
+    yield {"DATABASE_URL": f"postgresql+psycopg://root@127.0.0.1:5432/{name}", "BROKER_URL": REDIS}
+    with psycopg.connect(POSTGRES, autocommit=True) as connection:
+        connection.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+    redis.Redis.from_url(REDIS).flushdb()
+
+
+@pytest.fixture
+def service(backend, tmp_path):
+    """The running service: its base URL and the admin key it printed on first start."""
+    port = _free_port()
+    log = open(tmp_path / "serve.log", "w+")
+    environment = {**os.environ, **backend, "PHENOMVS_STATE_DIR": str(tmp_path / "state")}
+    process = subprocess.Popen([sys.executable, "-m", "phenomvs", "serve", "--port", str(port)], env=environment,
+                               stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        key = _wait_ready(process, url, log)
+        yield url, key
+    finally:
+        os.killpg(process.pid, signal.SIGTERM)
+        try:
+            process.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)
+        log.close()
+
+
+def _wait_ready(process, url: str, log) -> str:
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            log.seek(0)
+            raise AssertionError(f"phenomvs serve exited with {process.returncode}:\n{log.read()[-3000:]}")
+        log.seek(0)
+        printed = log.read()
+        found = re.search(r"admin API key\s+(\S+)", printed)
+        try:
+            if found and httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
+                return found.group(1)
+        except httpx.TransportError:
+            pass
+        time.sleep(0.5)
+    log.seek(0)
+    raise AssertionError(f"the service did not become ready:\n{log.read()[-3000:]}")
+
+
+def test_a_twin_cloud_goes_from_upload_to_traits_over_http(service, tmp_path):
+    url, key = service
+    api = httpx.Client(base_url=f"{url}/api/v1", headers={"Authorization": f"Bearer {key}"}, timeout=30)
+    twin = make_twin(stage=4, seed=11, n_points=120_000)
+    cloud = write_cloud(tmp_path / "plant.ply", twin.cloud)
+
+    project = api.post("/projects", json={"name": "season 2026"}).json()["id"]
+    plant = api.post(f"/projects/{project}/plants", json={"code": "10-53", "row": 10, "column": 53}).json()["id"]
+    capture = api.post(f"/projects/{project}/captures", json={
+        "plant_id": plant, "captured_at": "2026-05-01T09:00:00Z", "source": "cloud"}).json()["id"]
+    with open(cloud, "rb") as handle:
+        upload = api.post(f"/projects/{project}/captures/{capture}/cloud",
+                          files=[("file", ("plant.ply", handle, "application/octet-stream"))])
+    assert upload.status_code == 201, upload.text
+    created = api.post(f"/projects/{project}/jobs", json={"capture_id": capture}, headers={"Idempotency-Key": "j1"})
+    assert created.status_code == 202, created.text
+    job_id = created.json()["id"]
+    again = api.post(f"/projects/{project}/jobs", json={"capture_id": capture}, headers={"Idempotency-Key": "j1"})
+    assert again.json()["id"] == job_id  # a retried create is not a second job
+
+    percents, deadline = [], time.monotonic() + 300
+    while time.monotonic() < deadline:
+        job = api.get(f"/projects/{project}/jobs/{job_id}").json()
+        percents.append(job["percent"])
+        if job["state"] in ("succeeded", "failed", "canceled"):
+            break
+        time.sleep(0.5)
+    assert job["state"] == "succeeded", job
+    assert percents == sorted(percents) and percents[-1] == 100
+
+    traits = api.get(f"/projects/{project}/jobs/{job_id}/traits").json()
+    truth = twin.truth
+    for name in ("plant_height", "plant_width", "plant_depth"):
+        assert traits[name] == pytest.approx(truth[name], rel=0.03), name
+    assert abs(traits["node_number"] - truth["node_number"]) <= 1
+
+    series = api.get(f"/projects/{project}/plants/{plant}/series", params={"trait": "plant_height"}).json()
+    assert series  # the observation is in the plant's time series
+    artifacts = api.get(f"/projects/{project}/jobs/{job_id}/artifacts").json()
+    items = artifacts["items"] if isinstance(artifacts, dict) else artifacts
+    ply = next(a for a in items if a["name"] == "plant.ply")
+    part = api.get(f"/projects/{project}/artifacts/{ply['id']}/content", headers={"Range": "bytes=0-9"})
+    assert part.status_code == 206 and part.content == b"ply\nformat"
