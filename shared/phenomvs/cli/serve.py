@@ -48,7 +48,7 @@ def run_serve(args: argparse.Namespace) -> int:
         processes.append(subprocess.Popen(worker_command(queues="reconstruct,traits"), env=environment))
 
     print(f"PhenoMVS API     {url}/api/v1")
-    print(f"OpenAPI docs     {url}/docs")
+    print(f"OpenAPI docs     {url}/api/v1/docs")
     print(f"state            {settings.state_dir} ({_redact(settings.database_url)})")
     if admin_key:
         print(f"admin API key    {admin_key}    (shown once: keep it)")
