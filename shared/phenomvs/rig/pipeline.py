@@ -1,0 +1,359 @@
+"""Reconstruction with known cameras (fixed rig or turntable): :func:`reconstruct_rig`.
+
+Stages (each timed in the report):
+
+``photos``      pair photos with cameras (:func:`phenomvs.rig.validate.assign_photos`), read them.
+``silhouettes`` plant silhouettes from the plain background (:mod:`phenomvs.rig.silhouette`), or masks
+                given in ``options.mask_dir`` (same file names, non-zero = object).
+``carve``       voxel carving of the box the cameras look at (:mod:`phenomvs.rig.carve`); the lens
+                model is honoured exactly by projecting through it (equivalent to carving the
+                undistorted pinhole images, without resampling the masks).
+``frame``       world -> gravity frame: ``up`` from the rig file, else minus the cameras' mean image-down
+                axis (upright cabinet cameras); ``z = 0`` at the lowest reconstructed point (the pot or the
+                bottom of the captured volume); ``x`` keeps the world's horizontal direction.
+``pole``        the support pole found and removed (:mod:`phenomvs.rig.pole`).
+``triangulate`` (``options.triangulate``) SIFT matches between neighbouring views, filtered with the
+                known epipolar geometry and triangulated with the given poses (:mod:`phenomvs.rig.triangulate`).
+``evaluate``    (``options.labels_dir``) per-view IoU and stem coverage against 2D annotations.
+``traits``      (``options.traits``) :func:`phenomvs.pipeline.measure_plant` on the pole-free cloud.
+
+Outputs in ``out_dir``: ``cloud.ply`` (coloured surface voxels, metres, z up, z = 0 at the lowest
+point; with the pole), ``plant.ply`` (pole removed), ``rig.yaml`` (the cameras used, in the gravity
+frame), ``report.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from phenomvs.errors import PhenoMVSError
+from phenomvs.rig.model import Camera, Rig
+
+STAGES = ("photos", "silhouettes", "carve", "frame", "pole", "triangulate", "evaluate", "traits")
+
+
+@dataclass
+class RigOptions:
+    """Options of :func:`reconstruct_rig` (lengths in metres).
+
+    ``photos``: glob that picks the photos of the folder (default all); ``voxel``: finest voxel edge;
+    ``min_views``: views that must see a voxel for it to count as captured; ``final_reach``: share of
+    a finest voxel's projected radius its centre may lie from a silhouette (0 = centre test, 1 =
+    conservative, inflates the hull by a voxel; 0.5 keeps stems about a voxel thick connected: on
+    the rig twin at 4 mm, Chamfer 10.9 mm against 15.2 mm at 0.25, stem length 0.53 m against 0.32 m
+    for a true 0.57 m); ``bounds``: ((3,), (3,)) world box to carve (default:
+    ``box_half`` around the point the cameras look at); ``silhouette_threshold``: brightness ratio
+    to the background below which a pixel is plant; ``mask_dir``: given masks instead;
+    ``labels_dir``: 2D annotations (TomatoWUR classes) to score against; ``remove_pole``;
+    ``traits``: measure the plant; ``triangulate``: also triangulate SIFT matches; ``up``: the
+    world's up (default: the rig file's, else from the cameras); ``ground``: ``world`` keeps the
+    world's z (a rig file whose world is z up with the ground at z = 0), ``lowest`` puts z = 0 at the
+    lowest reconstructed point, ``auto`` = ``world`` when the rig file says up is +z, else ``lowest``.
+    """
+
+    photos: str | None = None
+    voxel: float = 0.004
+    min_views: int = 4
+    final_reach: float = 0.5
+    misses_allowed: int = 0
+    bounds: tuple | None = None
+    box_half: tuple[float, float, float] = (0.5, 0.5, 0.8)
+    silhouette_threshold: float = 0.75
+    mask_dir: str | None = None
+    labels_dir: str | None = None
+    remove_pole: bool = True
+    traits: bool = True
+    triangulate: bool = False
+    up: tuple[float, float, float] | None = None
+    ground: str = "auto"
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RigResult:
+    """Paths of the outputs and the report (also in ``report_path``)."""
+
+    out_dir: Path
+    cloud_path: Path
+    plant_path: Path
+    rig_path: Path
+    report_path: Path
+    report: dict
+
+
+def gravity_transform(up: np.ndarray, reference_x: np.ndarray | None = None) -> np.ndarray:
+    """(3, 3) rotation whose rows are the new x, y, z axes in the world: ``z`` = ``up``."""
+    z = np.asarray(up, dtype=np.float64)
+    z = z / np.linalg.norm(z)
+    ref = np.array([1.0, 0.0, 0.0]) if reference_x is None else np.asarray(reference_x, dtype=np.float64)
+    x = ref - (ref @ z) * z
+    if np.linalg.norm(x) < 1e-6:
+        x = np.array([0.0, 1.0, 0.0]) - z[1] * z
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z])
+
+
+def camera_in_frame(cam: Camera, rotation: np.ndarray, offset: np.ndarray) -> Camera:
+    """The camera re-expressed for points ``q = rotation @ p + offset`` (new frame)."""
+    from dataclasses import replace
+
+    # x_cam = R p + t = R rotation^T (q - offset) + t
+    R = cam.rotation @ rotation.T
+    return replace(cam, rotation=R, translation=cam.translation - R @ offset)
+
+
+def load_image(path: Path) -> np.ndarray:
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            return np.asarray(im.convert("RGB"))
+    except Exception:
+        raise PhenoMVSError(f"{path.name}: cannot be read as an image") from None
+
+
+def load_mask(path: Path, shape: tuple[int, int]) -> np.ndarray:
+    from PIL import Image
+
+    with Image.open(path) as im:
+        mask = np.asarray(im)
+    if mask.ndim == 3:
+        mask = mask[..., :3].max(axis=2)
+    if mask.shape != shape:
+        raise PhenoMVSError(f"{path.name}: mask is {mask.shape[1]}x{mask.shape[0]}, photo is {shape[1]}x{shape[0]}")
+    return mask
+
+
+def _find_beside(folder: Path, photo: Path) -> Path:
+    for cand in (folder / photo.name, *sorted(folder.glob(photo.stem + ".*"))):
+        if cand.exists():
+            return cand
+    raise PhenoMVSError(f"{folder}: no mask or label file for photo {photo.name}")
+
+
+def reconstruct_rig(photo_dir: str | Path, rig: Rig | str | Path, out_dir: str | Path,
+                    options: RigOptions | None = None,
+                    progress: Callable[[str, float], None] | None = None) -> RigResult:
+    """Photos of one plant taken by calibrated cameras -> metric, z-up cloud, pole removed, traits.
+
+    ``rig`` is a :class:`Rig` or a path :func:`phenomvs.rig.io.read_rig` reads; ``progress(stage,
+    fraction)`` gets the running stage and the fraction of the whole run.
+    """
+    from phenomvs.cloud.io import write_cloud
+    from phenomvs.cloud.pointcloud import PointCloud
+    from phenomvs.rig.carve import CarveView, carve
+    from phenomvs.rig.io import read_rig, write_rig
+    from phenomvs.rig.pole import pole_from_views, pole_points
+    from phenomvs.rig.silhouette import plant_silhouette
+    from phenomvs.rig.validate import assign_photos, check_rig, up_from_cameras, view_centre
+
+    options = options or RigOptions()
+    if not isinstance(rig, Rig):
+        rig = read_rig(rig)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    times: dict[str, float] = {}
+    report: dict = {"options": {k: v for k, v in asdict(options).items() if k != "extra"}}
+    stage_weight = {"photos": 0.1, "silhouettes": 0.15, "carve": 0.4, "frame": 0.02, "pole": 0.03,
+                    "triangulate": 0.1, "evaluate": 0.1, "traits": 0.1}
+    done = {"acc": 0.0}
+
+    def tick(stage: str, fraction: float = 0.0) -> None:
+        if progress is not None:
+            progress(stage, min(1.0, done["acc"] + stage_weight[stage] * fraction))
+
+    def finish(stage: str, start: float) -> None:
+        times[stage] = round(time.perf_counter() - start, 3)
+        done["acc"] += stage_weight[stage]
+        tick(stage, 0.0)
+
+    # -- photos
+    t0 = time.perf_counter()
+    tick("photos")
+    report["rig"] = check_rig(rig)
+    pairs = assign_photos(rig, Path(photo_dir), options.photos)
+    images = [load_image(p) for _, p in pairs]
+    cameras = [c for c, _ in pairs]
+    report["photos"] = {"used": [p.name for _, p in pairs], "cameras": [c.name for c in cameras],
+                        "cameras_without_photo": [c.name for c in rig if c.name not in {x.name for x in cameras}]}
+    finish("photos", t0)
+
+    # -- silhouettes
+    t0 = time.perf_counter()
+    silhouettes = []
+    for i, ((cam, path), image) in enumerate(zip(pairs, images)):
+        if options.mask_dir:
+            silhouettes.append(load_mask(_find_beside(Path(options.mask_dir), path), image.shape[:2]) > 0)
+        else:
+            silhouettes.append(plant_silhouette(image, options.silhouette_threshold))
+        tick("silhouettes", (i + 1) / len(pairs))
+    empty = [c.name for c, s in zip(cameras, silhouettes) if not s.any()]
+    if empty:
+        raise PhenoMVSError(f"no plant found in the photo of camera {empty[0]}: is the background plain and light?")
+    report["silhouettes"] = {"source": "masks" if options.mask_dir else "background",
+                             "pixels": {c.name: int(s.sum()) for c, s in zip(cameras, silhouettes)}}
+    finish("silhouettes", t0)
+
+    # -- carve
+    t0 = time.perf_counter()
+    if options.bounds is not None:
+        bounds = np.asarray(options.bounds, dtype=np.float64).reshape(2, 3)
+    else:
+        centre = view_centre(rig.subset([c.name for c in cameras]) if len(cameras) >= 2 else rig)
+        up_w = np.asarray(options.up, dtype=np.float64) if options.up is not None else (
+            rig.up if rig.up is not None else up_from_cameras(rig))
+        half = np.abs(gravity_transform(up_w).T) @ np.asarray(options.box_half)
+        bounds = np.stack([centre - half, centre + half])
+    views = [CarveView(c, s, im) for c, s, im in zip(cameras, silhouettes, images)]
+    result = carve(views, bounds, voxel=options.voxel, min_views=min(options.min_views, len(views)),
+                   misses_allowed=options.misses_allowed, final_reach=options.final_reach,
+                   progress=lambda f: tick("carve", f))
+    points_w = result.centres[result.surface]
+    colors = result.colors
+    report["carve"] = {"bounds_m": bounds.round(4).tolist(), "voxel_m": result.voxel, "voxels": len(result.centres),
+                       "surface_points": int(len(points_w)), "hull_volume_m3": round(result.volume, 6),
+                       "levels": result.levels}
+    finish("carve", t0)
+
+    # -- gravity frame
+    t0 = time.perf_counter()
+    if options.up is not None:
+        up, up_source = np.asarray(options.up, dtype=np.float64), "options"
+    elif rig.up is not None:
+        up, up_source = rig.up, "rig file"
+    else:
+        up, up_source = up_from_cameras(rig), "cameras (minus their mean image-down axis)"
+    if options.ground not in ("auto", "world", "lowest"):
+        raise PhenoMVSError(f"ground must be auto, world or lowest, got {options.ground!r}")
+    world_is_frame = options.ground == "world" or (
+        options.ground == "auto" and options.up is None and rig.up is not None
+        and np.allclose(rig.up / np.linalg.norm(rig.up), [0.0, 0.0, 1.0], atol=1e-6))
+    rotation = np.eye(3) if world_is_frame else gravity_transform(up)
+    rotated = points_w @ rotation.T
+    offset = np.zeros(3) if world_is_frame else np.array([0.0, 0.0, -rotated[:, 2].min()])
+    points = rotated + offset
+    frame_cams = [camera_in_frame(c, rotation, offset) for c in cameras]
+    rig_path = write_rig(out_dir / "rig.yaml", Rig(tuple(frame_cams), up=np.array([0.0, 0.0, 1.0]),
+                                                   source="gravity frame"))
+    cloud = PointCloud(points=points, colors=colors)
+    cloud_path = write_cloud(out_dir / "cloud.ply", cloud)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = rotation, offset
+    report["frame"] = {"up_world": np.asarray(up).round(5).tolist(), "up_source": up_source,
+                       "world_to_frame": T.round(6).tolist(),
+                       "ground": ("the rig's world (z up, ground at z = 0)" if world_is_frame else
+                                  "z = 0 at the lowest reconstructed point (the pot or the bottom of the captured "
+                                  "volume); the traits stage looks for the ground plane itself"),
+                       "extent_m": (points.max(axis=0) - points.min(axis=0)).round(4).tolist()}
+    finish("frame", t0)
+
+    # -- pole
+    t0 = time.perf_counter()
+    on_pole = np.zeros(len(points), dtype=bool)
+    pole = None
+    if options.remove_pole:
+        pole, pole_details = pole_from_views(frame_cams, images, silhouettes)
+        if pole is not None:
+            on_pole = pole_points(points, pole, margin=result.voxel)
+        report["pole_views"] = pole_details
+    report["pole"] = {"found": pole is not None, "removed_points": int(on_pole.sum()),
+                      **(pole.as_dict() if pole is not None else {})}
+    plant = cloud.select(~on_pole)
+    plant_path = write_cloud(out_dir / "plant.ply", plant)
+    finish("pole", t0)
+
+    # -- triangulate
+    t0 = time.perf_counter()
+    if options.triangulate:
+        from phenomvs.rig.triangulate import triangulate_views
+
+        tri = triangulate_views(frame_cams, images, silhouettes)
+        if len(tri.points):
+            write_cloud(out_dir / "sparse.ply", PointCloud(points=tri.points, colors=tri.colors))
+        report["triangulate"] = tri.stats
+    finish("triangulate", t0)
+
+    # -- evaluate
+    t0 = time.perf_counter()
+    if options.labels_dir:
+        from phenomvs.rig.evaluate import POLE_CLASSES, score_views
+
+        labels = [load_mask(_find_beside(Path(options.labels_dir), p), im.shape[:2]) for (_, p), im in zip(pairs, images)]
+        report["evaluate"] = {
+            "plant_without_pole": score_views(plant.points, frame_cams, labels, result.voxel),
+            "cloud_with_pole": score_views(cloud.points, frame_cams, labels, result.voxel,
+                                           plant_classes=(1, 2, 3, 4)),
+        }
+        if pole is not None:
+            removed = cloud.points[on_pole]
+            pole_scores = score_views(removed, frame_cams, labels, result.voxel, plant_classes=POLE_CLASSES,
+                                      stem_classes=POLE_CLASSES)
+            report["evaluate"]["pole"] = {"removed_points_vs_pole_pixels": {"mean": pole_scores["mean"],
+                                                                           "min": pole_scores["min"]},
+                                          "axis_vs_pole_pixels": pole_axis_check(pole, frame_cams, labels)}
+    finish("evaluate", t0)
+
+    # -- traits
+    t0 = time.perf_counter()
+    if options.traits:
+        from phenomvs.pipeline import MeasureOptions, measure_plant
+
+        subject = plant
+        if world_is_frame:
+            # The ground is known (z = 0): what is below it (pot, soil) is not plant, and leaving it
+            # out spares the traits stage a search for the ground among the hull's flat patches.
+            subject = plant.select(plant.points[:, 2] > result.voxel)
+            report["traits_input"] = "points above the rig's ground (z > one voxel)"
+        try:
+            measurement = measure_plant(subject, MeasureOptions(up=(0.0, 0.0, 1.0)))
+            report["traits"] = measurement.result
+            (out_dir / "traits.json").write_text(json.dumps(measurement.result, indent=1, default=float) + "\n")
+        except PhenoMVSError as exc:
+            report["traits"] = {"error": str(exc)}
+    finish("traits", t0)
+
+    report["seconds"] = times
+    report["seconds_total"] = round(sum(times.values()), 3)
+    report_path = out_dir / "report.json"
+    report_path.write_text(json.dumps(report, indent=1, default=_jsonable) + "\n")
+    if progress is not None:
+        progress("done", 1.0)
+    return RigResult(out_dir=out_dir, cloud_path=cloud_path, plant_path=plant_path, rig_path=rig_path,
+                     report_path=report_path, report=report)
+
+
+def pole_axis_check(pole, cameras, labels, pole_class: int = 3) -> dict:
+    """Per view: median pixel distance of annotated pole pixels to the projected pole axis, and the
+    share of them within the pole's projected radius + 3 px."""
+    out = {}
+    for cam, lab in zip(cameras, labels):
+        rows, cols = np.nonzero(lab == pole_class)
+        if len(rows) == 0:
+            continue
+        ts = np.linspace(-2.0, 2.0, 4001)[:, None]
+        uv, z = cam.project(pole.point + ts * pole.direction)
+        ok = np.isfinite(uv[:, 0]) & (z > 0)
+        uv, z = uv[ok], z[ok]
+        order = np.argsort(uv[:, 1])
+        axis_x = np.interp(rows + 0.5, uv[order, 1], uv[order, 0])
+        dist = np.abs(cols + 0.5 - axis_x)
+        radius_px = pole.radius * max(cam.fx, cam.fy) / float(np.median(z))
+        out[cam.name] = {"median_px": round(float(np.median(dist)), 2),
+                         "within_radius": round(float(np.mean(dist <= radius_px + 3.0)), 4)}
+    if out:
+        out["mean_within_radius"] = round(float(np.mean([v["within_radius"] for v in out.values()])), 4)
+    return out
+
+
+def _jsonable(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    return str(value)
