@@ -37,10 +37,10 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, TiffImagePlugin
 
+from phenomvs.cloud.io import write_mesh
 from phenomvs.errors import PhenoMVSError
 from phenomvs.labels import Organ
 from phenomvs.markers import marker_count
-from phenomvs.synth.photo_mesh import write_triangle_mesh
 from phenomvs.synth.render_scene import MarkerLayout, PhotoScene, layout_markers
 
 #: Smallest image side accepted, pixels.
@@ -553,7 +553,7 @@ def render_capture(twin, out_dir: str | Path, spec: CaptureSpec = CaptureSpec(),
     }, indent=1) + "\n")
     markers_path = out_dir / "markers.json"
     markers_path.write_text(json.dumps(markers.to_json(), indent=1) + "\n")
-    mesh_path = write_triangle_mesh(out_dir / "mesh.ply", mesh)
+    mesh_path = write_mesh(out_dir / "mesh.ply", mesh)
     truth_path = out_dir / "truth.json"
     truth_path.write_text(json.dumps(twin.truth, indent=1) + "\n")
     timings["write"] = time.perf_counter() - clock

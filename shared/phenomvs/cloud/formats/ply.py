@@ -230,6 +230,24 @@ def _record(n: int, columns: list[tuple[str, np.ndarray]]) -> np.ndarray:
     return record
 
 
+def _packed(data: np.ndarray) -> np.ndarray:
+    """``data`` as PLY's binary little-endian rows: a fixed-length column becomes ``uchar count, values``."""
+    fields = []
+    for name in data.dtype.names:
+        dtype = data.dtype[name]
+        if dtype.shape:
+            fields.append((f"{name}__count", "u1"))
+            fields.append((name, dtype.base.newbyteorder("<"), dtype.shape))
+        else:
+            fields.append((name, dtype.newbyteorder("<")))
+    packed = np.empty(len(data), dtype=fields)
+    for name in data.dtype.names:
+        if data.dtype[name].shape:
+            packed[f"{name}__count"] = data.dtype[name].shape[0]
+        packed[name] = data[name]
+    return packed
+
+
 def _ply_scalar(values: np.ndarray) -> np.ndarray:
     """PLY has no 64-bit integers or booleans: narrow them to a type it has."""
     values = np.asarray(values)
@@ -241,9 +259,15 @@ def _ply_scalar(values: np.ndarray) -> np.ndarray:
 
 
 def _write_elements(path: Path, elements: list[tuple[str, np.ndarray]], *, binary: bool) -> None:
-    ply = plyfile.PlyData([plyfile.PlyElement.describe(data, name) for name, data in elements], text=not binary)
+    ply = plyfile.PlyData([plyfile.PlyElement.describe(data, name) for name, data in elements], text=not binary,
+                          byte_order="<")
     if binary:
-        ply.write(str(path))
+        # plyfile writes list properties one row at a time (seconds for a mesh); ours all have a fixed
+        # length, so each element is one packed record array: a count byte before every list column.
+        with path.open("wb") as handle:
+            handle.write(ply.header.encode("ascii") + b"\n")
+            for _, data in elements:
+                _packed(data).tofile(handle)
         return
     # plyfile's own ASCII writer calls np.savetxt once a row; these are the same bytes, a chunk of rows at a time.
     with path.open("wb") as handle:
