@@ -20,7 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from phenomvs.labels import Organ
-from phenomvs.skeleton import skeletonize
+from phenomvs.skeleton import available_methods, skeletonize
 from phenomvs.synth import make_twin
 
 
@@ -34,8 +34,11 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--points", type=int, default=10_000)
     args = parser.parse_args()
-    print("| method | input | twin | points | seconds | stem length error | node-axis mean (mm) | axis-skeleton mean (mm) |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| method | input | twin | points | seconds | speed-up vs L1-medial | stem length error "
+          "| node-axis mean (mm) | axis-skeleton mean (mm) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    # L1-medial (the paper's method) first: every other method is timed against it on the same points.
+    methods = ["l1medial"] + [m for m in available_methods() if m != "l1medial"]
     for seed in args.seeds:
         tw = make_twin(5, seed, 400_000)
         cloud = tw.cloud_in_model_frame()
@@ -45,11 +48,13 @@ def main() -> None:
             "stem": _subsample(cloud.points[label == Organ.STEM], args.points, seed),
             "stem+leaf": _subsample(cloud.points[(label == Organ.STEM) | (label == Organ.LEAF)], args.points, seed),
         }
-        for method in ("levelset", "l1medial"):
+        reference: dict[str, float] = {}
+        for method in methods:
             for name, pts in inputs.items():
                 start = time.perf_counter()
                 sk = skeletonize(pts, method)
                 seconds = time.perf_counter() - start
+                reference.setdefault(name, seconds)
                 axis_to_skeleton = cKDTree(sk.nodes).query(axis.points)[0].mean() * 1e3
                 if name == "stem":
                     length = sk.path_length(sk.longest_path(sk.root))
@@ -57,8 +62,8 @@ def main() -> None:
                     node_axis = f"{cKDTree(axis.points).query(sk.nodes)[0].mean() * 1e3:.2f}"
                 else:
                     error, node_axis = "-", "-"
-                print(f"| {method} | {name} | 5/{seed} | {len(pts)} | {seconds:.2f} | {error} | {node_axis} "
-                      f"| {axis_to_skeleton:.2f} |")
+                print(f"| {method} | {name} | 5/{seed} | {len(pts)} | {seconds:.2f} | {reference[name] / seconds:.1f}x "
+                      f"| {error} | {node_axis} | {axis_to_skeleton:.2f} |")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,7 @@
-"""PhenoMVS benchmarks: time and peak memory per stage, and trait accuracy on twins.
+"""PhenoMVS benchmarks: time and peak memory per stage, trait accuracy on twins (beside the
+3DPhenoMVS paper's numbers), and the organ scores on the same twins: node and edge P/R/F1,
+internode errors with N matched / unmatched, leaf counts, per-leaf length and area, IoU per class
+(bench/organ_sweep.py; it also runs alone on other seeds).
 
     .venv/bin/python bench/run_bench.py            # everything (about 15 minutes on 2 cores)
     .venv/bin/python bench/run_bench.py --quick    # smaller sizes and cohort, for a smoke run
@@ -133,8 +136,20 @@ def baseline_traits(cloud) -> dict:
 # ---------------------------------------------------------------- accuracy
 
 
+#: The 3DPhenoMVS paper's accuracy (Agronomy 2022, 12, 1865), against manual measurements of real plants.
+PAPER = {"plant_height": {"r2": 0.97, "mape": 17.23}, "stem_length": {"r2": 0.86, "mape": 13.89},
+         "internode_length_mean": {"r2": 0.95, "mape": 20.62}, "leaf_number": {"r2": 0.76, "mape": 8.20}}
+
+
 def accuracy(plants: int, stages: list[int], n_points: int, with_baseline: bool) -> dict:
-    """R² and MAPE per trait over a cohort of twins: ``plants`` plants followed over ``stages``."""
+    """R² and MAPE per trait over a cohort of twins: ``plants`` plants followed over ``stages``.
+
+    Also the organ scores of :mod:`organ_sweep` (nodes, edges, internodes,
+    leaf counts, per-leaf length and area, segmentation IoU) on the same runs:
+    the twins' true labels ride through the pipeline as extra point fields.
+    """
+    from organ_sweep import TRUE_INSTANCE, TRUE_LABEL, score_twin, summary
+    from phenomvs.cloud.pointcloud import PointCloud
     from phenomvs.pipeline import measure_plant
     from phenomvs.synth import make_twin
 
@@ -143,12 +158,18 @@ def accuracy(plants: int, stages: list[int], n_points: int, with_baseline: bool)
     base: dict[str, list] = {k: [] for k in ACCURACY_TRAITS}
     failures = {"ours": 0, "baseline": 0}
     seconds = []
+    organ_rows: list[dict] = []
     for plant in range(plants):
         for stage in stages:
             twin = make_twin(stage, seed=1000 + plant, n_points=n_points)
+            cloud = PointCloud(twin.cloud.points, colors=twin.cloud.colors,
+                               fields={TRUE_LABEL: twin.cloud.fields["label"],
+                                       TRUE_INSTANCE: twin.cloud.fields["instance"]})
             start = time.perf_counter()
-            result = measure_plant(twin.cloud).result
+            measurement = measure_plant(cloud)
             seconds.append(time.perf_counter() - start)
+            result = measurement.result
+            organ_rows.append(score_twin(twin, measurement, seconds[-1]))
             baseline = baseline_traits(twin.cloud) if with_baseline else {}
             failures["ours"] += result["ground"] is None
             failures["baseline"] += with_baseline and not baseline
@@ -165,7 +186,8 @@ def accuracy(plants: int, stages: list[int], n_points: int, with_baseline: bool)
         table[key] = row
     return {"plants": plants, "stages": stages, "points": n_points, "twins": plants * len(stages),
             "no_ground": failures["ours"], "baseline_failed": failures["baseline"],
-            "seconds_per_twin": float(np.mean(seconds)), "traits": table}
+            "seconds_per_twin": float(np.mean(seconds)), "traits": table, "organs": summary(organ_rows),
+            "organ_rows": organ_rows}
 
 
 def _stats(true: np.ndarray, computed: np.ndarray) -> dict:
@@ -206,12 +228,41 @@ def markdown(timing_rows: list[dict], acc: dict | None) -> str:
         lines += ["", f"Accuracy over {acc['twins']} twins ({acc['plants']} plants x stages {acc['stages']}, "
                       f"{acc['points']:,} points each, random poses, no hints; ground missed {acc['no_ground']} times; "
                       f"{acc['seconds_per_twin']:.2f} s a twin):", "",
-                  "| trait | R² | MAPE | N | baseline R² | baseline MAPE | baseline N |", "|---|---:|---:|---:|---:|---:|---:|"]
+                  "| trait | R² | MAPE | N | baseline R² | baseline MAPE | baseline N | paper R² | paper MAPE % |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        f = lambda v, p: "—" if v is None or not np.isfinite(v) else f"{v:.{p}f}"  # noqa: E731
         for key, row in acc["traits"].items():
             ours, base = row["ours"], row.get("baseline", {})
-            f = lambda v, p: "—" if v is None else f"{v:.{p}f}"  # noqa: E731
+            paper = PAPER.get(key, {})
             lines.append(f"| {key} | {f(ours['r2'], 4)} | {f(ours['mape'], 2)} % | {ours['n']} | "
-                         f"{f(base.get('r2'), 3)} | {f(base.get('mape'), 1)} % | {base.get('n', '—')} |")
+                         f"{f(base.get('r2'), 3)} | {f(base.get('mape'), 1)} % | {base.get('n', '—')} | "
+                         f"{f(paper.get('r2'), 2)} | {f(paper.get('mape'), 2)} |")
+        if "organs" in acc:
+            lines += ["", organ_markdown(acc["organs"])]
+    return "\n".join(lines)
+
+
+def organ_markdown(o: dict) -> str:
+    """The organ scores of :func:`organ_sweep.summary` as a Markdown table, with the issue's bars."""
+    p3 = lambda t: " / ".join(f"{v:.3f}" for v in t)  # noqa: E731
+    rows = [
+        ("node number exact (share of plants; largest error)", f"{o['node_number_exact'][0]:.0%} (±{o['node_number_exact'][1]})",
+         "≥ 90 %, never off by > 1"),
+        ("leaf number exact (share of plants; largest error)", f"{o['leaf_number_exact'][0]:.0%} (±{o['leaf_number_exact'][1]})",
+         "≥ 90 %"),
+        ("node precision / recall / F1 at 2 cm", p3(o["node_p_r_f1"]), "F1 ≥ 0.90"),
+        ("edge precision / recall / F1", p3(o["edge_p_r_f1"]), "—"),
+        ("internode length MAPE (N matched / unmatched)",
+         f"{o['internode_mape']:.2f} % ({o['internodes_matched']} / {o['internodes_unmatched']})", "≤ 8 %"),
+        ("stem length MAPE", f"{o['stem_length_mape']:.2f} %", "≤ 5 %"),
+        ("leaf length MAPE (paired leaves)", f"{o['leaf_length_mape']:.2f} % ({o['leaf_pairs']})", "≤ 10 %"),
+        ("leaf area MAPE (paired leaves)", f"{o['leaf_area_mape']:.2f} % ({o['leaf_pairs']})", "≤ 12 %"),
+        ("stem IoU (pooled; worst plant)", f"{o['iou_pooled']['stem']:.3f} ({o['iou_min']['stem']:.3f})", "≥ 0.85"),
+        ("leaf IoU (pooled; worst plant)", f"{o['iou_pooled']['leaf']:.3f} ({o['iou_min']['leaf']:.3f})", "≥ 0.95"),
+    ]
+    lines = [f"Organs over the same {o['twins']} twins (nodes matched as TomatoWUR does, within 2 cm):", "",
+             "| measure | ours | issue's bar |", "|---|---:|---|"]
+    lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     return "\n".join(lines)
 
 

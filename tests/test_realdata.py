@@ -84,6 +84,40 @@ def test_greenhouse_plant_clouds_are_kept_whole(organ_plants):
     assert len(whole) >= 14, sorted(set(organ_plants) - set(whole))
 
 
+def test_greenhouse_stem_overlaps_the_authors_stem_clouds(organ_plants):
+    """Our STEM points against the authors' ``*_stem_<k>_pc.pcd`` of the same plant: the share of
+    their stem points within 2 cm of one of ours (overlap), and of ours within 2 cm of theirs.
+
+    The bar is what these clouds allow, not the twins' 0.85 IoU: SOURCE.md says the clouds are
+    the authors' single-view RGB-D fusions, 400-11 000 points for a 1-1.35 m plant, and most are
+    scattered fragments (e.g. 31_plant_1: the authors' stem is one 20 cm stretch above a sparse
+    cloud that nowhere joins base to apex), so a base-to-apex stem path exists only in the few
+    that hang together. Measured: 4 of 16 overlap >= 80 % (33_plant_1, _2, _3, _5; 3 before
+    this work), and on the two sparsest of those (33_plant_2, _5) over 90 % of our stem points
+    are theirs too; in the denser 33_plant_1 and _3 we also call stem what they left unlabelled.
+    """
+    from scipy.spatial import cKDTree
+
+    from phenomvs.labels import Organ
+
+    overlaps = {}
+    for name, (cloud, measurement) in organ_plants.items():
+        plant_no = name.split("_plant_")[1].split("_")[0]
+        path = next(p for p in _organ_plant_clouds() if p.name == name)
+        theirs = read_cloud(path.with_name(f"{name.split('_plant_')[0]}_stem_{plant_no}_pc.pcd")).points
+        back = np.linalg.inv(measurement.transform)
+        plant = measurement.plant
+        ours = plant.points[plant.fields["label"] == Organ.STEM] @ back[:3, :3].T + back[:3, 3]
+        if len(ours) == 0:
+            overlaps[name] = (0.0, 0.0)
+            continue
+        overlaps[name] = (float(np.mean(cKDTree(ours).query(theirs)[0] < 0.02)),
+                          float(np.mean(cKDTree(theirs).query(ours)[0] < 0.02)))
+    good = sorted(name for name, (recall, _) in overlaps.items() if recall >= 0.8)
+    assert len(good) >= 4, overlaps
+    assert sum(overlaps[name][1] >= 0.9 for name in good) >= 2, overlaps
+
+
 @pytest.mark.parametrize("date", ["05082025", "05152025"])
 def test_tomatopgt_junction_found_and_segmentation_scored(date):
     """The seedling's manual labels: a node within 1 cm of the annotated junction (where the

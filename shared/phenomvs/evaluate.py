@@ -523,6 +523,32 @@ def segmentation_scores(
     )
 
 
+def pair_instances(true_label: np.ndarray, true_instance: np.ndarray, pred_label: np.ndarray,
+                   pred_instance: np.ndarray, organ: int) -> list[tuple[int, int]]:
+    """One-to-one (true id, predicted id) pairs of the organs of class ``organ``, by their points.
+
+    Arrays (N,), the same points. Over the points that both call ``organ``
+    (instance > 0 on both sides), each predicted organ is paired with the true
+    organ holding most of its points, kept only where that true organ's points
+    also go mostly to it (mutual majority). A merged or split organ so pairs
+    once at most; per-organ traits are compared on the pairs.
+    """
+    tl, ti = np.asarray(true_label).reshape(-1), np.asarray(true_instance).reshape(-1)
+    pl, pi = np.asarray(pred_label).reshape(-1), np.asarray(pred_instance).reshape(-1)
+    if not (len(tl) == len(ti) == len(pl) == len(pi)):
+        raise ValueError("true and predicted labels and instances need the same length")
+    both = (tl == organ) & (pl == organ) & (ti > 0) & (pi > 0)
+    if not both.any():
+        return []
+    t_ids, t_idx = np.unique(ti[both], return_inverse=True)
+    p_ids, p_idx = np.unique(pi[both], return_inverse=True)
+    counts = np.zeros((len(t_ids), len(p_ids)), dtype=np.int64)
+    np.add.at(counts, (t_idx.reshape(-1), p_idx.reshape(-1)), 1)
+    best_true = np.argmax(counts, axis=0)  # per predicted organ
+    best_pred = np.argmax(counts, axis=1)  # per true organ
+    return [(int(t_ids[t]), int(p_ids[p])) for p, t in enumerate(best_true) if best_pred[t] == p]
+
+
 # ----------------------------------------------------------------------------- helpers
 
 

@@ -71,13 +71,44 @@ def trait_table(result: dict) -> str:
             rows.append([key, format_value(result[key], unit), unit])
     quality = result.get("quality", {})
     ground = result.get("ground")
-    lines = [table(rows, ["trait", "value", "unit"], right=[1]), "",
-             "ground: not found" if ground is None else
-             f"ground: normal {ground['normal']}, offset {ground['offset']} m (in the input frame)",
-             f"plant points: {quality.get('points')}"]
+    lines = [table(rows, ["trait", "value", "unit"], right=[1]), ""]
+    leaves = result.get("leaves")
+    if leaves:
+        lines += [leaf_table(leaves), ""]
+    lines += ["ground: not found" if ground is None else
+              f"ground: normal {ground['normal']}, offset {ground['offset']} m (in the input frame)",
+              f"plant points: {quality.get('points')}"]
     warnings = quality.get("warnings", [])
     pending = [w for w in warnings if w.endswith("(not measured yet)")]
     lines += [f"warning: {w}" for w in warnings if w not in pending]
     if pending:
         lines.append(f"{len(pending)} traits not measured yet (see --json for why)")
     return "\n".join(lines)
+
+
+#: Columns of the per-leaf table: result key, header, unit (lengths shown in cm, area in cm²).
+LEAF_COLUMNS = (("id", "leaf", ""), ("node", "node", ""), ("length", "length cm", "cm"), ("width", "width cm", "cm"),
+                ("area", "area cm²", "cm²"), ("insertion_height", "insertion cm", "cm"),
+                ("inclination", "inclination °", "deg"), ("azimuth", "azimuth °", "deg"))
+
+
+def leaf_table(leaves: list[dict]) -> str:
+    """The per-leaf traits (TRAITS.md ``leaves``) as a table, one row a leaf, bottom up.
+
+    Lengths are shown in centimetres and areas in square centimetres (a
+    leaf's metres would read 0.0x); a value not measured shows as a dash.
+    """
+    scale = {"cm": 100.0, "cm²": 1e4, "deg": 1.0, "": 1.0}
+    rows = []
+    for leaf in leaves:
+        row = []
+        for key, _, unit in LEAF_COLUMNS:
+            value = leaf.get(key)
+            if value is None:
+                row.append("—")
+            elif unit:
+                row.append(f"{float(value) * scale[unit]:.1f}")
+            else:
+                row.append(str(int(value)))
+        rows.append(row)
+    return table(rows, [h for _, h, _ in LEAF_COLUMNS], right=range(len(LEAF_COLUMNS)))

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
@@ -13,6 +13,12 @@ from phenomvs.cloud.filters import median_spacing, thin_indices, voxel_downsampl
 from phenomvs.labels import Organ
 from phenomvs.segment.features import colour_features, pca_features, sphere_fit
 from phenomvs.segment.stem import fit_stem, stem_path
+from phenomvs.skeleton.graph import knn_graph
+
+#: A region whose least spread is over this share of its largest (eigenvalues) is a fuzzy ball.
+FLOATER_ISOTROPY = 0.2
+#: ... and smaller than this (m, standard deviation along its longest direction): a floater.
+FLOATER_SIZE = 0.012
 
 
 @dataclass(frozen=True)
@@ -71,6 +77,8 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
     4. Fruit: compact round blobs (sphere fit, diameter in ``fruit_diameter``),
        redness as a supporting hint; a branch that carries fruit is a truss,
        its non-fruit points are PEDUNCLE (or STEM, see ``keep_peduncle``).
+       A small fuzzy ball left over (an MVS floater touching the plant) is
+       BACKGROUND, not a leaf.
     5. Every point takes the labels of its nearest analysed point.
     """
     pts = np.asarray(points, dtype=np.float64)
@@ -111,7 +119,7 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
     instance = np.zeros(m, dtype=np.int32)
 
     # 3. branches (leaves and trusses) by insertion
-    graph = _graph(q, tree)
+    graph = knn_graph(q, 8, max_edge="spacing", tree=tree)
     region, insert_h, insert_pt = _branches(q, graph, stem, axis, radius, vox, options)
 
     # 4. fruit
@@ -125,6 +133,10 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
         reg_n = np.bincount(region[region >= 0], minlength=n_reg)
         truss[: n_reg] = reg_f > 0.25 * reg_n
     leafy = (region >= 0) & ~truss[np.maximum(region, 0)] & ~is_fruit
+    floating = _floaters(q, region, np.unique(region[leafy]), options)
+    noise = leafy & np.isin(region, floating)
+    label[noise] = int(Organ.BACKGROUND)
+    leafy &= ~noise
     ped = (region >= 0) & truss[np.maximum(region, 0)] & ~is_fruit
     label[ped] = int(Organ.PEDUNCLE if options.keep_peduncle else Organ.STEM)
     label[is_fruit] = int(Organ.FRUIT)
@@ -147,17 +159,6 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
         label=full_l.astype(np.int32), instance=full_i.astype(np.int32), stem_axis=axis, stem_radius=radius,
         leaf_insertions=insert_pt[order] if len(order) else np.zeros((0, 3)),
     )
-
-
-def _graph(q: np.ndarray, tree: cKDTree, k: int = 8) -> csr_matrix:
-    dist, nb = tree.query(q, k=k + 1)
-    dist, nb = dist[:, 1:], nb[:, 1:]
-    cap = 3.0 * float(np.median(dist[:, 0]))
-    cap = max(cap, float(np.median(dist[:, -1])))
-    ok = dist < cap
-    rows = np.broadcast_to(np.arange(len(q))[:, None], nb.shape)[ok]
-    g = coo_matrix((np.maximum(dist[ok], 1e-12), (rows, nb[ok])), shape=(len(q), len(q))).tocsr()
-    return g.maximum(g.T).tocsr()
 
 
 def _branches(q, graph, stem, axis, radius, vox, options):
@@ -243,11 +244,37 @@ def _branches(q, graph, stem, axis, radius, vox, options):
 
 
 def _insertions(region: np.ndarray, seeds: np.ndarray, points: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Seed count (n,) of each region and the mean (n, 3) of its seeds: where it joins the stem."""
+    """Seed count (n,) of each region and the median (n, 3) of its seeds: where it joins the stem.
+
+    The median, not the mean: a few stray seeds (noise hugging the stem far
+    below the petiole) would pull a mean centimetres off the insertion.
+    """
     seed_region = region[seeds]
     count = np.bincount(seed_region, minlength=n).astype(np.float64)
-    total = np.column_stack([np.bincount(seed_region, weights=points[seeds, a], minlength=n) for a in range(3)])
-    return count, total / np.maximum(count, 1)[:, None]
+    out = np.zeros((n, 3))
+    order = np.argsort(seed_region, kind="stable")
+    starts = np.r_[0, np.cumsum(count.astype(np.int64))]
+    for r in np.flatnonzero(count > 0):
+        out[r] = np.median(points[seeds[order[starts[r] : starts[r + 1]]]], axis=0)
+    return count, out
+
+
+def _floaters(q: np.ndarray, region: np.ndarray, candidates: np.ndarray, options: SegmentOptions) -> np.ndarray:
+    """Regions (ids among ``candidates``) that are floating reconstruction noise, not organs.
+
+    An MVS floater is a small fuzzy ball: its points spread about as much in
+    every direction. A leaf, however young, is a sheet with a stalk: its
+    least spread (surface noise) is a small fraction of its largest.
+    """
+    out = []
+    for r in candidates:
+        pts = q[region == r]
+        if len(pts) > 8 * options.min_leaf_points or len(pts) < 4:
+            continue
+        ev = np.linalg.eigvalsh(np.cov(pts.T))
+        if ev[0] > FLOATER_ISOTROPY * ev[2] and np.sqrt(ev[2]) < FLOATER_SIZE:
+            out.append(int(r))
+    return np.asarray(out, dtype=np.int64)
 
 
 def _fruits(q, qc, stem, tree, vox, options) -> np.ndarray:
@@ -262,7 +289,7 @@ def _fruits(q, qc, stem, tree, vox, options) -> np.ndarray:
     idx = np.flatnonzero(cand)
     if len(idx) < 10:
         return out
-    sub = _graph(q[idx], cKDTree(q[idx]))
+    sub = knn_graph(q[idx], 8, max_edge="spacing")
     nc, cl = connected_components(sub, directed=False)
     found = []
     for c in range(nc):
@@ -272,6 +299,13 @@ def _fruits(q, qc, stem, tree, vox, options) -> np.ndarray:
         ext = np.ptp(q[mem], axis=0).max()
         if ext < 0.6 * dmin or ext > 1.3 * dmax:
             continue
+        # Refit without the worst points: the pedicel and a few stray points bend a small fruit's fit.
+        centre, r, rms = sphere_fit(q[mem])
+        resid = np.abs(np.linalg.norm(q[mem] - centre, axis=1) - r)
+        inl = resid <= max(2.5 * float(np.median(resid)), 2.0 * options.noise)
+        if inl.mean() < 0.8 or inl.sum() < 10:
+            continue
+        mem = mem[inl]
         centre, r, rms = sphere_fit(q[mem])
         if not (0.5 * dmin <= r <= 0.5 * dmax) or rms > options.fruit_rms * r:
             continue

@@ -46,9 +46,11 @@ def _heaviest_walk(sk: Skeleton, root: int, share: float = 0.35, look: int = 4) 
             back /= np.linalg.norm(back)
 
             def ahead(c: int) -> float:
+                # Direction of the branch's own first stretch: stop at its next junction, where
+                # following the heavier child could already turn into the next leaf up.
                 v, n = c, 0
-                while children[v] and n < look:
-                    v = max(children[v], key=lambda x: weight[x])
+                while len(children[v]) == 1 and n < look:
+                    v = children[v][0]
                     n += 1
                 d = sk.nodes[v] - sk.nodes[path[-1]]
                 return float(d @ back / (np.linalg.norm(d) + 1e-12))

@@ -13,18 +13,29 @@ from phenomvs.skeleton.skeleton import Skeleton
 _MIN_WEIGHT = 1e-12
 
 
-def knn_graph(points: np.ndarray, k: int, max_edge: float = np.inf) -> csr_matrix:
+def knn_graph(points: np.ndarray, k: int, max_edge: float | str = np.inf, tree: cKDTree | None = None) -> csr_matrix:
     """Symmetric (N, N) sparse graph joining each point to its ``k`` nearest neighbours.
 
     Edges longer than ``max_edge`` (metres) are left out, so that isolated
-    outliers and nearby but separate surfaces stay apart. Weights are the
-    Euclidean lengths, metres.
+    outliers and nearby but separate surfaces stay apart; ``max_edge="spacing"``
+    sets the cap from the points themselves: 3x the median nearest-neighbour
+    distance, or the median ``k``-th neighbour distance where that is longer
+    (sparse patches keep their links). Weights are the Euclidean lengths,
+    metres. ``tree``: a KD-tree of ``points`` already built, to reuse.
     """
     n = len(points)
     k = min(k, n - 1)
     if k < 1:
         return csr_matrix((n, n))
-    dist, idx = cKDTree(points).query(points, k=k + 1, distance_upper_bound=max_edge)
+    tree = cKDTree(points) if tree is None else tree
+    if isinstance(max_edge, str):
+        if max_edge != "spacing":
+            raise ValueError(f"max_edge must be a length or 'spacing', got {max_edge!r}")
+        dist, idx = tree.query(points, k=k + 1)
+        cap = max(3.0 * float(np.median(dist[:, 1])), float(np.median(dist[:, -1])))
+        dist = np.where(dist < cap, dist, np.inf)
+    else:
+        dist, idx = tree.query(points, k=k + 1, distance_upper_bound=max_edge)
     dist, idx = dist[:, 1:], idx[:, 1:]  # column 0 is the point itself
     ok = np.isfinite(dist)
     rows = np.broadcast_to(np.arange(n)[:, None], idx.shape)[ok]

@@ -166,7 +166,15 @@ def _leaf_curve(pts: np.ndarray, exit_point: np.ndarray, u: np.ndarray) -> np.nd
 
 
 def blade_area(pts: np.ndarray) -> float:
-    """One-sided area (m²) of the leaf blades among a leaf's points (petiole and rachis left out)."""
+    """One-sided area (m²) of the leaf blades among a leaf's points (petiole and rachis left out).
+
+    Patches: one per occupied PATCH voxel, centred at the points' mean there,
+    holding the blade points within 1.25 PATCH of it. All patches' planes are
+    fitted at once (batched 3x3 covariances); only the 2D Delaunay
+    triangulation runs patch by patch. Triangle filtering (long edges,
+    ownership by the nearest patch centre) and the area sum are one array
+    operation over every patch's triangles.
+    """
     pts = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
     if len(pts) < 10:
         return 0.0
@@ -174,45 +182,56 @@ def blade_area(pts: np.ndarray) -> float:
     if len(blade) < 3:
         return 0.0
     tree = cKDTree(blade)
-    spacing_d, _ = tree.query(blade, k=2)
-    # Patch centres: one per occupied PATCH voxel (the point nearest the voxel's mean).
+    spacing = tree.query(blade, k=2)[0][:, 1]  # (B,) nearest-neighbour distance of each blade point
     keys = np.floor(blade / PATCH).astype(np.int64)
     _, cell = np.unique(keys, axis=0, return_inverse=True)
     cell = cell.reshape(-1)
     n_cells = int(cell.max()) + 1
     means = np.column_stack([np.bincount(cell, weights=blade[:, a], minlength=n_cells) for a in range(3)])
     means /= np.bincount(cell, minlength=n_cells)[:, None]
-    centres_tree = cKDTree(means)
-    _, owner = centres_tree.query(blade)
-    total = 0.0
-    for c in range(n_cells):
-        idx = np.asarray(tree.query_ball_point(means[c], 1.25 * PATCH), dtype=np.int64)
-        if len(idx) < 3:
-            continue
-        local = blade[idx]
-        mid = local.mean(axis=0)
-        _, _, vt = np.linalg.svd(local - mid, full_matrices=False)
-        if vt.shape[0] < 2:
-            continue
-        xy = (local - mid) @ vt[:2].T
+    # Membership as flat (patch, point) pairs: the blade points within 1.25 PATCH of each centre.
+    centres = cKDTree(means)
+    members = tree.query_ball_point(means, 1.25 * PATCH)
+    sizes = np.fromiter((len(m) for m in members), dtype=np.int64, count=n_cells)
+    if not (sizes >= 3).any():
+        return 0.0
+    patch = np.repeat(np.arange(n_cells), sizes)
+    point = np.concatenate([np.asarray(m, dtype=np.int64) for m in members])
+    # Batched plane fit: per patch mean and covariance, eigenvectors of the two largest spreads.
+    count = np.maximum(sizes, 1)[:, None]
+    mid = np.column_stack([np.bincount(patch, weights=blade[point, a], minlength=n_cells) for a in range(3)]) / count
+    rel = blade[point] - mid[patch]
+    cov = np.zeros((n_cells, 3, 3))
+    np.add.at(cov, patch, rel[:, :, None] * rel[:, None, :])
+    _, vec = np.linalg.eigh(cov)
+    basis = vec[:, :, 1:]  # (P, 3, 2): the patch plane
+    xy = np.einsum("ni,nij->nj", rel, basis[patch])  # (M, 2) each member in its patch's plane
+    starts = np.r_[0, np.cumsum(sizes)]
+    triangles = []
+    for c in np.flatnonzero(sizes >= 3):
+        lo, hi = starts[c], starts[c + 1]
         try:
-            tri = Delaunay(xy).simplices
+            tri = Delaunay(xy[lo:hi]).simplices
         except Exception:  # noqa: BLE001  (qhull: collinear or too few points)
             continue
-        a, b, cc = xy[tri[:, 0]], xy[tri[:, 1]], xy[tri[:, 2]]
-        e = np.stack([np.linalg.norm(a - b, axis=1), np.linalg.norm(b - cc, axis=1), np.linalg.norm(cc - a, axis=1)], 1)
-        spacing = np.median(spacing_d[idx, 1])
-        # Triangles with an edge longer than a few local spacings span holes or the blade's outside.
-        local_spacing = np.maximum(spacing_d[idx[tri], 1].max(axis=1), spacing)
-        ok = e.max(axis=1) <= EDGE_FACTOR * local_spacing
-        # Each triangle counts in the patch its centroid belongs to.
-        centroid = local[tri].mean(axis=1)
-        _, own = centres_tree.query(centroid)
-        ok &= own == c
-        cross = (b[:, 0] - a[:, 0]) * (cc[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (cc[:, 0] - a[:, 0])
-        total += float(0.5 * np.abs(cross[ok]).sum())
-    del owner
-    return total
+        triangles.append(tri + lo)  # rows into the flat membership
+    if not triangles:
+        return 0.0
+    tri = np.concatenate(triangles)  # (T, 3) rows of the flat membership; all three in one patch
+    owner = patch[tri[:, 0]]
+    a, b, cc = xy[tri[:, 0]], xy[tri[:, 1]], xy[tri[:, 2]]
+    longest = np.max(np.stack([np.linalg.norm(a - b, axis=1), np.linalg.norm(b - cc, axis=1),
+                               np.linalg.norm(cc - a, axis=1)], axis=1), axis=1)
+    # Triangles with an edge longer than a few local spacings span holes or the blade's outside.
+    patch_spacing = np.array([np.median(spacing[point[starts[c]:starts[c + 1]]]) if sizes[c] else 0.0
+                              for c in range(n_cells)])
+    local_spacing = np.maximum(spacing[point[tri]].max(axis=1), patch_spacing[owner])
+    ok = longest <= EDGE_FACTOR * local_spacing
+    # Each triangle counts in the patch whose centre is nearest to its centroid (patches overlap).
+    _, nearest = centres.query(blade[point[tri]].mean(axis=1))
+    ok &= nearest == owner
+    cross = (b[:, 0] - a[:, 0]) * (cc[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (cc[:, 0] - a[:, 0])
+    return float(0.5 * np.abs(cross[ok]).sum())
 
 
 def _linear_mask(pts: np.ndarray) -> np.ndarray:

@@ -1,0 +1,178 @@
+"""Organ stages end to end on twins in random poses, and the pieces fixed for the issue's bars.
+
+The twins here (seed 41) were not used to tune anything. Their true labels
+ride through :func:`measure_plant` as extra point fields, so the scores are
+on exactly the points the pipeline kept; nodes are moved back to the model
+frame and matched as TomatoWUR does (2 cm).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from phenomvs.cloud.pointcloud import PointCloud
+from phenomvs.evaluate import match_nodes, node_scores, pair_instances, segmentation_scores, sum_scores
+from phenomvs.labels import Organ
+from phenomvs.pipeline import measure_plant
+from phenomvs.report import leaf_table, trait_table
+from phenomvs.segment import segment_plant
+from phenomvs.skeleton.graph import knn_graph
+from phenomvs.synth import make_twin
+from phenomvs.traits.leaves import blade_area
+
+STAGES = (1, 3, 5, 7)
+SEED = 41
+
+
+@pytest.fixture(scope="module")
+def measured():
+    out = []
+    for stage in STAGES:
+        twin = make_twin(stage, SEED, 150_000)
+        fields = {"true_label": twin.cloud.fields["label"], "true_instance": twin.cloud.fields["instance"]}
+        m = measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
+        out.append((twin, m))
+    return out
+
+
+def _model_nodes(twin, m) -> np.ndarray:
+    to_model = np.linalg.inv(m.transform @ twin.pose)
+    return m.stem.nodes @ to_model[:3, :3].T + to_model[:3, 3]
+
+
+@pytest.mark.slow
+def test_node_and_leaf_numbers(measured):
+    for twin, m in measured:
+        got, true = m.result["node_number"], twin.truth["node_number"]
+        assert abs(got - true) <= 1, (twin.truth["twin"]["stage"], got, true)
+        assert m.result["leaf_number"] == got  # one leaf per node: no stray pieces counted as leaves
+    exact = np.mean([m.result["node_number"] == t.truth["node_number"] for t, m in measured])
+    # Measured 2 of 4 here (the seedling +1, stage 5 -1); 79-86 % over the 28-twin sweep
+    # (bench/organ_sweep.py): the issue's 90 % is not reached yet.
+    assert exact >= 0.5
+
+
+@pytest.mark.slow
+def test_node_f1_at_2cm(measured):
+    matches = [match_nodes(np.asarray(t.truth["twin"]["node_positions"]), _model_nodes(t, m), 0.02)
+               for t, m in measured]
+    assert node_scores(matches).f1 >= 0.90
+
+
+@pytest.mark.slow
+def test_segmentation_iou_pooled(measured):
+    true = np.concatenate([m.plant.fields["true_label"] for _, m in measured])
+    pred = np.concatenate([m.plant.fields["label"] for _, m in measured])
+    s = segmentation_scores(true, pred, classes=[Organ.STEM, Organ.LEAF])
+    assert s.per_class[Organ.STEM].iou >= 0.85
+    assert s.per_class[Organ.LEAF].iou >= 0.95
+
+
+@pytest.mark.slow
+def test_stem_length(measured):
+    # Stages 3, 5, 7: measured 0.7, 1.1 and 1.7 % off. Not the seedling: its stem from the first
+    # to the last node is 2 cm, and one spurious node low on it (a leaf touching the stem twice)
+    # makes it 2.4 times too long; that is the open seedling problem.
+    for twin, m in measured[1:]:
+        assert abs(m.result["stem_length"] / twin.truth["stem_length"] - 1.0) <= 0.05, twin.truth["twin"]["stage"]
+
+
+@pytest.mark.slow
+def test_leaf_area_of_paired_leaves(measured):
+    err = []
+    for twin, m in measured:
+        p = m.plant.fields
+        true_leaf = {leaf["id"]: leaf for leaf in twin.truth["leaves"]}
+        pred_leaf = {leaf["id"]: leaf for leaf in m.result["leaves"]}
+        for t, q in pair_instances(p["true_label"], p["true_instance"], p["label"], p["instance"], Organ.LEAF):
+            err.append(abs(pred_leaf[q]["area"] / true_leaf[t]["area"] - 1.0))
+    assert len(err) >= 40
+    assert np.mean(err) <= 0.15
+
+
+def test_floating_blob_is_not_a_leaf():
+    # An MVS floater (a 6 mm fuzzy ball) touching the stem used to become a leaf of its own.
+    c = make_twin(3, 2, 60_000).cloud_in_model_frame()
+    keep = c.fields["label"] > 0
+    pts, lab, ins = c.points[keep], c.fields["label"][keep], c.fields["instance"][keep]
+    stem = pts[lab == Organ.STEM]
+    mid = stem[np.argsort(np.abs(stem[:, 2] - np.median(stem[:, 2])))[0]]
+    centre = mid + np.array([0.014, 0.0, 0.0])  # its near side touches the stem's surface
+    blob = centre + np.random.default_rng(0).normal(0.0, 0.005, size=(120, 3))
+    seg = segment_plant(np.vstack([pts, blob]), None)
+    assert np.mean(seg.label[len(pts):] == Organ.LEAF) <= 0.2
+    assert seg.n_leaves == len(np.unique(ins[lab == Organ.LEAF]))
+
+
+def test_small_fruits_make_a_truss_not_a_leaf():
+    # Stage 5, seed 21 carries a truss of six 2 cm fruits; their sphere fits were bent by the
+    # pedicels and the truss was counted as a leaf (the twin used to find the cause).
+    c = make_twin(5, 21, 100_000).cloud_in_model_frame()
+    keep = c.fields["label"] > 0
+    pts, lab = c.points[keep], c.fields["label"][keep]
+    seg = segment_plant(pts, c.colors[keep])
+    assert seg.n_fruits >= 3
+    assert np.mean(seg.label[lab == Organ.FRUIT] == Organ.LEAF) < 0.1
+    # and the truss' stalk is peduncle, not a leaf
+    assert np.mean(seg.label[lab == Organ.PEDUNCLE] == Organ.LEAF) < 0.2
+
+
+def test_seedling_has_no_false_fruit():
+    for seed in (21, 22):
+        c = make_twin(1, seed, 60_000).cloud_in_model_frame()
+        keep = c.fields["label"] > 0
+        assert segment_plant(c.points[keep], c.colors[keep]).n_fruits == 0
+
+
+def test_knn_graph_spacing_cap_and_tree():
+    rng = np.random.default_rng(3)
+    pts = np.vstack([rng.uniform(0, 0.05, size=(500, 3)), [[1.0, 1.0, 1.0]]])  # one far outlier
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(pts)
+    g = knn_graph(pts, 6, max_edge="spacing", tree=tree)
+    d, _ = tree.query(pts, k=7)
+    cap = max(3.0 * np.median(d[:, 1]), np.median(d[:, -1]))
+    assert g.data.max() < cap
+    assert g[500].nnz == 0  # the outlier keeps no edge
+    assert (g != g.T).nnz == 0
+    full = knn_graph(pts, 6)
+    assert full[500].nnz > 0 and full.data.max() > cap
+    with pytest.raises(ValueError):
+        knn_graph(pts, 6, max_edge="auto")
+
+
+def test_blade_area_per_leaf_on_a_grown_twin():
+    # The patch loop is vectorised now (batched plane fits, one filtering pass); it gives the
+    # loop's areas exactly. Against the mesh truth, true labels: 8.8 % per-leaf MAPE measured.
+    tw = make_twin(7, 21, 150_000)
+    c = tw.cloud_in_model_frame()
+    lab, ins = c.fields["label"], c.fields["instance"]
+    truth = {leaf["id"]: leaf["area"] for leaf in tw.truth["leaves"]}
+    err = [abs(blade_area(c.points[(lab == Organ.LEAF) & (ins == k)]) / truth[k] - 1.0)
+           for k in np.unique(ins[lab == Organ.LEAF])]
+    assert np.mean(err) <= 0.10
+
+
+def test_leaf_table_in_trait_view():
+    leaves = [{"id": 1, "node": 1, "length": 0.0615, "width": 0.0318, "area": 0.000665, "insertion_height": 0.0479,
+               "inclination": 45.1, "azimuth": 237.7},
+              {"id": 2, "node": None, "length": None, "width": 0.02, "area": 0.0004, "insertion_height": None,
+               "inclination": None, "azimuth": None}]
+    text = leaf_table(leaves)
+    lines = text.splitlines()
+    assert len(lines) == 4 and "length cm" in lines[0] and "area cm²" in lines[0]
+    assert lines[2].split() == ["1", "1", "6.2", "3.2", "6.7", "4.8", "45.1", "237.7"]
+    assert lines[3].split()[1] == "—"
+    view = trait_table({"leaf_number": 2, "leaves": leaves, "ground": None, "quality": {"points": 9, "warnings": []}})
+    assert text in view
+
+
+def test_pair_instances_mutual_majority():
+    lab = np.full(10, Organ.LEAF)
+    true = np.array([1, 1, 1, 2, 2, 2, 3, 3, 3, 3])
+    pred = np.array([5, 5, 5, 5, 5, 5, 7, 7, 7, 8])  # 1 and 2 merged into 5; 3 mostly 7
+    pairs = pair_instances(lab, true, lab, pred, Organ.LEAF)
+    assert (3, 7) in pairs and len(pairs) == 2
+    assert sum_scores([]).tp == 0
