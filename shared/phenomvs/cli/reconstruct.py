@@ -1,0 +1,135 @@
+"""``phenomvs reconstruct PHOTO_DIR --out DIR`` and ``phenomvs process PHOTO_DIR --out DIR``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from phenomvs.cli.args import positive_int
+
+#: ``process`` measures what lies above this depth under the ground (m), when the ground is known.
+BELOW_GROUND = 0.02
+
+
+def register(commands) -> None:
+    rec = commands.add_parser("reconstruct", help="photos of a plant to a metric dense cloud",
+                              description="Reconstruct a plant from photos (in PHOTO_DIR or one level of subfolders, "
+                                          "one per camera ring) with pycolmap: sparse model, cameras, dense cloud "
+                                          "(metres, z up, ground at z = 0 when markers are seen) and a report.")
+    _add_reconstruct_arguments(rec)
+    rec.set_defaults(run=run_reconstruct)
+    proc = commands.add_parser("process", help="photos to traits: reconstruct, then measure the cloud",
+                               description="Reconstruct PHOTO_DIR into OUT/reconstruction, then measure the dense "
+                                           "cloud and write what 'phenomvs traits --out' writes into OUT.")
+    _add_reconstruct_arguments(proc)
+    proc.set_defaults(run=run_process)
+
+
+def _add_reconstruct_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("photos", type=Path, metavar="PHOTO_DIR", help="folder of photos (JPEG/PNG/TIFF)")
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--working-size", type=int, default=1600, metavar="PX",
+                        help="longer side photos are reduced to (0 keeps them; default 1600)")
+    parser.add_argument("--dense-size", type=positive_int, default=1000, metavar="PX",
+                        help="longer side of the depth maps (default 1000)")
+    parser.add_argument("--max-features", type=positive_int, default=4096, metavar="N",
+                        help="SIFT features an image (default 4096)")
+    parser.add_argument("--matcher", choices=("auto", "exhaustive", "ring", "sequential"), default="auto",
+                        help="pairs to match: auto (exhaustive up to 25 photos, else ring), exhaustive, ring "
+                             "(neighbours in each subfolder's ring, closed, and across rings), sequential")
+    parser.add_argument("--mapper", choices=("incremental", "global"), default="incremental")
+    parser.add_argument("--dense", choices=("auto", "sgbm", "patch_match", "none"), default="auto",
+                        help="dense method: auto (PatchMatch with CUDA, else SGBM), or none (sparse points only)")
+    parser.add_argument("--marker-size-mm", type=float, default=40.0, metavar="MM",
+                        help="side of the printed ArUco markers (default 40, as 'phenomvs markers' prints)")
+    parser.add_argument("--marker-height-mm", type=float, default=0.0, metavar="MM",
+                        help="height of the markers above the ground (on a pot or board; default 0)")
+    parser.add_argument("--marker-dictionary", default="DICT_4X4_50", metavar="NAME", help="OpenCV ArUco dictionary")
+    parser.add_argument("--marker-distance", metavar="A,B,MM",
+                        help="fallback scale: distance in mm between the centres of markers A and B")
+    parser.add_argument("--scale-factor", type=float, metavar="S", help="fallback scale: metres per model unit")
+    parser.add_argument("--from", dest="start_stage", metavar="STAGE",
+                        help="resume in --out from this stage (intake, features, matching, mapping, scale, "
+                             "undistort, dense, fusion)")
+    parser.add_argument("--json", action="store_true", help="print the report as JSON")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def options_from_args(args: argparse.Namespace):
+    from phenomvs.errors import PhenoMVSError
+    from phenomvs.reconstruct import ReconstructOptions
+
+    distance = None
+    if args.marker_distance:
+        try:
+            a, b, mm = args.marker_distance.split(",")
+            distance = (int(a), int(b), float(mm) / 1000.0)
+        except ValueError:
+            raise PhenoMVSError(f"--marker-distance must be A,B,MM (two marker ids and millimetres), "
+                                f"got {args.marker_distance!r}") from None
+    return ReconstructOptions(
+        working_size=args.working_size, dense_size=args.dense_size, max_features=args.max_features,
+        matcher=args.matcher, mapper=args.mapper, dense=args.dense,
+        marker_side=args.marker_size_mm / 1000.0 if args.marker_size_mm else None,
+        marker_height=args.marker_height_mm / 1000.0, marker_dictionary=args.marker_dictionary,
+        marker_distance=distance, scale_factor=args.scale_factor, start_stage=args.start_stage)
+
+
+def _reconstruct(args: argparse.Namespace, out_dir: Path):
+    from phenomvs.reconstruct import reconstruct
+    from phenomvs.reconstruct.progress import terminal_bar
+
+    progress = None if args.quiet or not sys.stderr.isatty() else terminal_bar()
+    return reconstruct(args.photos, out_dir, options_from_args(args), progress=progress)
+
+
+def summary_lines(report: dict) -> list[str]:
+    s = report["summary"]
+    scale = (f"metric ({s['scale_source']}, residual {s['scale_residual'] * 100:.2f}%)"
+             if s["metric"] and s.get("scale_residual") is not None
+             else f"metric ({s['scale_source']})" if s["metric"] else "NOT metric (no markers or scale)")
+    lines = [f"photos: {s['photos_used']} used of {s['photos_found']}, {s['registered']} registered",
+             f"sparse: {s['sparse_points']} points, reprojection error {s['mean_reprojection_error_px']:.2f} px, "
+             f"track length {s['mean_track_length']:.1f}",
+             f"scale: {scale}; gravity: {s['gravity']}; markers: {s['markers_found']}",
+             f"dense: {s['dense_points']} points; {s['total_seconds']:.0f} s, peak {s['peak_rss_mb']:.0f} MB"]
+    lines += [f"rejected {r['photo']}: {r['reason']}" for r in s["rejected"]]
+    lines += [f"note: {n}" for n in s["notes"]]
+    return lines
+
+
+def run_reconstruct(args: argparse.Namespace) -> int:
+    from phenomvs.report import dumps
+
+    result = _reconstruct(args, args.out)
+    if args.json:
+        print(dumps(result.report))
+    else:
+        print("\n".join(summary_lines(result.report)))
+        print(f"cloud: {result.cloud_path}\nreport: {result.report_path}")
+    return 0
+
+
+def run_process(args: argparse.Namespace) -> int:
+    from phenomvs.cloud.io import read_cloud
+    from phenomvs.pipeline import MeasureOptions, measure_plant
+    from phenomvs.pipeline.outputs import write_plant_outputs
+    from phenomvs.report import dumps, trait_table
+
+    result = _reconstruct(args, args.out / "reconstruction")
+    summary = result.report["summary"]
+    # Markers give the ground's normal; otherwise the traits stage finds the ground itself.
+    up = (0.0, 0.0, 1.0) if summary["gravity"] == "markers" else None
+    cloud = read_cloud(result.cloud_path)
+    if summary["ground_at_z0"]:
+        # The floor round a pot and the markers lie below the soil surface (z = 0): not the plant's ground.
+        cloud = cloud.select(cloud.points[:, 2] > -BELOW_GROUND)
+    measurement = measure_plant(cloud, MeasureOptions(up=up))
+    write_plant_outputs(args.out, measurement)
+    if args.json:
+        print(dumps({"reconstruction": result.report["summary"], "traits": measurement.result}))
+    else:
+        print("\n".join(summary_lines(result.report)))
+        print(trait_table(measurement.result))
+    return 0

@@ -1,0 +1,445 @@
+"""Dense depth maps on a CPU: rectified neighbour pairs, semi-global matching, left-right check.
+
+The sparse model is undistorted (``pycolmap.undistort_images``: pinhole cameras, COLMAP's dense
+workspace layout). Each image is paired with its best neighbours (most shared sparse points,
+3-40 degrees apart); each pair is rectified (own rotation, intrinsics chosen here rather than by
+``cv2.stereoRectify``, whose scaling breaks for converging views), matched with OpenCV's
+StereoSGBM both ways, checked left-right, and turned into depths for *both* images. The depths
+of an image's pairs are merged, trimmed at depth edges (where SGBM smears the foreground over the
+background), given normals from their gradients and written as ``stereo/depth_maps/NAME.geometric.bin``
+and ``stereo/normal_maps/NAME.geometric.bin`` for :func:`phenomvs.reconstruct.fusion.fuse`.
+With CUDA, COLMAP's own PatchMatch writes those maps instead (:func:`patch_match`).
+"""
+
+from __future__ import annotations
+
+import shutil
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from phenomvs.errors import PhenoMVSError
+
+#: Disparity margin (px) kept at either end of the SGBM search range.
+MARGIN = 4
+
+
+def undistort(model_dir: Path, image_dir: Path, dense_dir: Path, max_size: int) -> None:
+    """Undistorted images, pinhole model and stereo folders in ``dense_dir`` (COLMAP workspace)."""
+    import pycolmap
+
+    dense_dir = Path(dense_dir)
+    if dense_dir.exists():
+        shutil.rmtree(dense_dir)
+    options = pycolmap.UndistortCameraOptions()
+    options.max_image_size = max_size
+    pycolmap.undistort_images(dense_dir, model_dir, image_dir, output_type="COLMAP", undistort_options=options)
+
+
+@dataclass(frozen=True)
+class View:
+    """An undistorted image: ``K`` (3, 3), world-to-camera ``R`` (3, 3) and ``t`` (3,), ``centre`` (3,)."""
+
+    image_id: int
+    name: str
+    K: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    width: int
+    height: int
+
+    @property
+    def centre(self) -> np.ndarray:
+        return -self.R.T @ self.t
+
+
+def views_of(reconstruction) -> dict[int, View]:
+    out = {}
+    for image_id in reconstruction.reg_image_ids():
+        image = reconstruction.image(image_id)
+        camera = reconstruction.camera(image.camera_id)
+        pose = image.cam_from_world()
+        out[image_id] = View(image_id, image.name, np.asarray(camera.calibration_matrix(), dtype=float),
+                             np.asarray(pose.rotation.matrix(), dtype=float), np.asarray(pose.translation, dtype=float),
+                             int(camera.width), int(camera.height))
+    return out
+
+
+def region_of_interest(reconstruction, floor_z: float | None = None) -> np.ndarray | None:
+    """World box ``[[xmin, ymin, zmin], [xmax, ymax, zmax]]`` of the subject of a ring capture, or None.
+
+    In the gravity frame (z up, the ring round the z axis) the subject stands inside the camera
+    ring: the box holds the sparse points within 0.6 x the ring radius (above ``floor_z`` for its
+    reach, when the floor is known), with margins. None when the cameras do not surround the z
+    axis (a facade, a line of photos): then every pair covers what its shared points cover.
+    """
+    centres = np.array([reconstruction.image(i).projection_center() for i in reconstruction.reg_image_ids()])
+    if len(centres) < 6:
+        return None
+    azimuth = np.sort(np.arctan2(centres[:, 1], centres[:, 0]))
+    gaps = np.diff(np.concatenate([azimuth, azimuth[:1] + 2 * np.pi]))
+    if gaps.max() > np.radians(120):
+        return None
+    ring = float(np.median(np.linalg.norm(centres[:, :2], axis=1)))
+    xyz = np.array([p.xyz for p in reconstruction.points3D.values()]).reshape(-1, 3)
+    inside = xyz[np.linalg.norm(xyz[:, :2], axis=1) < 0.6 * ring]
+    if len(inside) < 20:
+        r, z_lo, z_hi = 0.5 * ring, (floor_z if floor_z is not None else -ring), float(centres[:, 2].max())
+    else:
+        above = inside if floor_z is None else inside[inside[:, 2] > floor_z + 0.02 * ring]
+        if len(above) < 10:
+            above = inside
+        r = min(0.6 * ring, 1.15 * float(np.percentile(np.linalg.norm(above[:, :2], axis=1), 98)) + 0.02 * ring)
+        z_lo = (floor_z if floor_z is not None else float(np.percentile(inside[:, 2], 1))) - 0.03 * ring
+        # A plant's top leaves carry few sparse points: reach up to the highest camera at least.
+        z_hi = max(float(np.percentile(above[:, 2], 99.5)) + 0.2 * ring, float(centres[:, 2].max()))
+    return np.array([[-r, -r, z_lo], [r, r, z_hi]])
+
+
+def box_corners(box: np.ndarray) -> np.ndarray:
+    """The 8 corners (8, 3) of an axis-aligned box ``[[min], [max]]``."""
+    return np.array([[box[i, 0], box[j, 1], box[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+
+
+def stereo_pairs(reconstruction, neighbours: int = 2, min_angle: float = 3.0, max_angle: float = 40.0,
+                 max_tilt: float = 30.0, box: np.ndarray | None = None) -> list[tuple[int, int, np.ndarray]]:
+    """Unordered pairs ``(id_a, id_b, points)``: each image's ``neighbours`` best partners.
+
+    Partners share sparse points and see them ``min_angle``-``max_angle`` degrees apart (median
+    triangulation angle), with optical axes within ``max_tilt`` degrees of the rectified view (a
+    baseline far from square to the views stretches the rectified images); the best share the
+    most points. ``points``: what the pair must cover, (N, 3) world: the corners of ``box`` when
+    given, else the shared sparse points.
+    """
+    tracks: dict[tuple[int, int], list[int]] = {}
+    points = reconstruction.points3D
+    for point_id, point in points.items():
+        ids = sorted({el.image_id for el in point.track.elements})
+        for i, a in enumerate(ids):
+            for b in ids[i + 1:]:
+                tracks.setdefault((a, b), []).append(point_id)
+    views = views_of(reconstruction)
+    candidates: dict[int, list[tuple[float, tuple[int, int]]]] = {}
+    for (a, b), shared in tracks.items():
+        if len(shared) < 20 or a not in views or b not in views:
+            continue
+        xyz = np.array([points[p].xyz for p in shared])
+        if box is not None:  # the angle that matters is the one at the subject, not at the far backdrop
+            in_box = np.all((xyz >= box[0]) & (xyz <= box[1]), axis=1)
+            xyz = xyz[in_box] if in_box.sum() >= 10 else box.mean(axis=0)[None, :]
+        ra = xyz - views[a].centre
+        rb = xyz - views[b].centre
+        cos = np.sum(ra * rb, axis=1) / (np.linalg.norm(ra, axis=1) * np.linalg.norm(rb, axis=1))
+        angle = float(np.degrees(np.median(np.arccos(np.clip(cos, -1, 1)))))
+        ex = views[b].centre - views[a].centre
+        ex /= np.linalg.norm(ex)
+        ez = views[a].R[2] + views[b].R[2]
+        ez -= ex * (ez @ ex)
+        ez /= np.linalg.norm(ez)
+        tilt = float(np.degrees(np.arccos(min(views[a].R[2] @ ez, views[b].R[2] @ ez))))
+        if min_angle <= angle <= max_angle and tilt <= max_tilt:
+            score = len(xyz) * min(1.0, angle / 10.0)  # very narrow baselines give poor depth
+            candidates.setdefault(a, []).append((score, (a, b)))
+            candidates.setdefault(b, []).append((score, (a, b)))
+    chosen = set()
+    for image_id, scored in candidates.items():
+        for _, pair in sorted(scored, reverse=True)[:neighbours]:
+            chosen.add(pair)
+    if box is not None:
+        corners = box_corners(box)
+        return [(a, b, corners) for a, b in sorted(chosen)]
+    return [(a, b, np.array([points[p].xyz for p in tracks[(a, b)]])) for a, b in sorted(chosen)]
+
+
+@dataclass(frozen=True)
+class Rectification:
+    """Rectified pair: ``rotation`` world-to-rectified (3, 3) shared by both, focal ``f`` (px), principal
+    points ``cx1``, ``cx2``, ``cy``, ``size`` (W, H), homographies ``H1``, ``H2`` (original px to rectified),
+    ``baseline`` (world units), ``d_offset``: true disparity = SGBM disparity + ``d_offset``, and the
+    SGBM range ``num_disparities``."""
+
+    rotation: np.ndarray
+    f: float
+    cx1: float
+    cx2: float
+    cy: float
+    size: tuple[int, int]
+    H1: np.ndarray
+    H2: np.ndarray
+    baseline: float
+    d_offset: float
+    num_disparities: int
+
+
+def rectify(left: View, right: View, points: np.ndarray, max_disparities: int = 320) -> Rectification | None:
+    """Rectification of a pair from its cameras and shared world ``points`` (N, 3); None if unsuitable.
+
+    The rectified x axis runs from the left centre to the right one, z is the mean optical axis made
+    orthogonal to it. The intrinsics put the left image's content ``num_disparities`` px from the
+    left border (SGBM cannot match the first columns) and shift the right one so SGBM disparities
+    start near 0 for the farthest shared point.
+    """
+    baseline_vec = right.centre - left.centre
+    baseline = float(np.linalg.norm(baseline_vec))
+    if baseline <= 0:
+        return None
+    ex = baseline_vec / baseline
+    z_mean = left.R[2] + right.R[2]
+    ez = z_mean - ex * (z_mean @ ex)
+    if np.linalg.norm(ez) < 1e-6:
+        return None
+    ez /= np.linalg.norm(ez)
+    ey = np.cross(ez, ex)
+    Rr = np.stack([ex, ey, ez])
+    f = 0.5 * (left.K[0, 0] + right.K[0, 0])
+    depth = (points - left.centre) @ ez
+    centre_depth = (points.mean(axis=0) - left.centre) @ ez
+    if centre_depth <= 0:
+        return None
+    # Box corners can lie beside or behind a camera that looks down into the box: clamp them.
+    depth = np.maximum(depth, 0.25 * centre_depth)
+    few = len(depth) < 50  # box corners: exact bounds; sparse points: trim outliers, widen
+    z_near = depth.min() if few else np.percentile(depth, 1) / 1.25
+    z_far = depth.max() if few else np.percentile(depth, 99) * 1.25
+    z_near = max(z_near, 0.05 * z_far)
+    d_lo, d_hi = f * baseline / z_far, f * baseline / z_near
+    num = int(np.ceil((d_hi - d_lo + 2 * MARGIN) / 16.0) * 16)
+    num = min(max(num, 16), max_disparities)
+    K0 = np.array([[f, 0, 0], [0, f, 0], [0, 0, 1.0]])
+
+    def bounds(view: View) -> np.ndarray:
+        H = K0 @ Rr @ view.R.T @ np.linalg.inv(view.K)
+        corners = np.array([[0, 0, 1], [view.width, 0, 1], [0, view.height, 1], [view.width, view.height, 1.0]])
+        warped = corners @ H.T
+        if np.any(warped[:, 2] <= 0):
+            return None
+        warped = warped[:, :2] / warped[:, 2:]
+        return np.array([warped[:, 0].min(), warped[:, 0].max(), warped[:, 1].min(), warped[:, 1].max()])
+
+    # The rectified window covers the points (their 2-98 percentile footprint, with a margin) and the
+    # images' own extent, whichever is smaller: nothing outside both views can match.
+    rel = (points - left.centre) @ Rr.T
+    rel = rel[rel[:, 2] > 0.25 * centre_depth]
+    b1, b2 = bounds(left), bounds(right)
+    if b1 is None or b2 is None:
+        return None
+    if len(rel) == len(points):
+        u = f * rel[:, 0] / rel[:, 2]
+        v = f * rel[:, 1] / rel[:, 2]
+        lo_u, hi_u = np.percentile(u, 2), np.percentile(u, 98)
+        lo_v, hi_v = np.percentile(v, 2), np.percentile(v, 98)
+        pad_u, pad_v = 0.1 * (hi_u - lo_u) + 8, 0.1 * (hi_v - lo_v) + 8
+    else:  # some points beside or behind the camera: their footprint is unbounded, keep the whole view
+        lo_u, hi_u, lo_v, hi_v, pad_u, pad_v = -np.inf, np.inf, -np.inf, np.inf, 0.0, 0.0
+    u0, u1 = max(lo_u - pad_u, b1[0]), min(hi_u + pad_u, b1[1])
+    v0, v1 = max(lo_v - pad_v, min(b1[2], b2[2])), min(hi_v + pad_v, max(b1[3], b2[3]))
+    if u1 - u0 < 32 or v1 - v0 < 32:
+        return None
+    cy = -v0
+    height = int(np.ceil(v1 - v0)) + 1
+    cx1 = num - u0
+    cx2 = cx1 + d_lo - MARGIN  # SGBM disparity = true disparity - d_lo + MARGIN
+    width = int(np.ceil(u1 - u0)) + 2 * num + 1
+    limit = 3 * max(left.width, left.height)
+    if width > limit or height > limit:
+        return None
+
+    def homography(view: View, cx: float) -> np.ndarray:
+        K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
+        return K @ Rr @ view.R.T @ np.linalg.inv(view.K)
+
+    return Rectification(Rr, f, cx1, cx2, cy, (width, height), homography(left, cx1), homography(right, cx2),
+                         baseline, d_lo - MARGIN, num)
+
+
+def sgbm_matcher(num_disparities: int, block: int = 3, min_disparity: int = 0):
+    return cv2.StereoSGBM_create(minDisparity=min_disparity, numDisparities=num_disparities, blockSize=block,
+                                 P1=8 * 3 * block * block, P2=32 * 3 * block * block, disp12MaxDiff=-1,
+                                 uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
+                                 mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+
+
+def match_pair(left_img: np.ndarray, right_img: np.ndarray, rect: Rectification,
+               lr_tolerance: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Left and right SGBM disparities (rectified frames, float32, NaN invalid) that pass the left-right check."""
+    size = rect.size
+    L = cv2.warpPerspective(left_img, rect.H1, size, flags=cv2.INTER_LINEAR, borderValue=0)
+    R = cv2.warpPerspective(right_img, rect.H2, size, flags=cv2.INTER_LINEAR, borderValue=0)
+    matcher = sgbm_matcher(rect.num_disparities)
+    dl = matcher.compute(L, R).astype(np.float32) / 16.0
+    dr = cv2.flip(matcher.compute(cv2.flip(R, 1), cv2.flip(L, 1)), 1).astype(np.float32) / 16.0
+    valid_l = dl >= 0.5
+    valid_r = dr >= 0.5
+    # Empty borders (outside either warped image) match nothing.
+    mask_l = cv2.warpPerspective(np.full(left_img.shape[:2], 255, np.uint8), rect.H1, size, flags=cv2.INTER_NEAREST)
+    mask_r = cv2.warpPerspective(np.full(right_img.shape[:2], 255, np.uint8), rect.H2, size, flags=cv2.INTER_NEAREST)
+    valid_l &= mask_l > 0
+    valid_r &= mask_r > 0
+    h, w = dl.shape
+    cols = np.arange(w, dtype=np.float32)[None, :]
+    x_in_r = np.clip(np.round(cols - dl).astype(np.int64), 0, w - 1)
+    back = np.take_along_axis(dr, x_in_r, axis=1)
+    ok_l = valid_l & (np.abs(back - dl) <= lr_tolerance) & np.take_along_axis(valid_r, x_in_r, axis=1)
+    x_in_l = np.clip(np.round(cols + dr).astype(np.int64), 0, w - 1)
+    fwd = np.take_along_axis(dl, x_in_l, axis=1)
+    ok_r = valid_r & (np.abs(fwd - dr) <= lr_tolerance) & np.take_along_axis(valid_l, x_in_l, axis=1)
+    return np.where(ok_l, dl, np.nan).astype(np.float32), np.where(ok_r, dr, np.nan).astype(np.float32)
+
+
+def depth_in_view(view: View, disparity: np.ndarray, rect: Rectification, which: int) -> np.ndarray:
+    """Depths (H, W) float32 in ``view``'s own pixels from a rectified disparity map (0 = none).
+
+    ``which`` 1: the view is the pair's left image, 2: its right one. Each pixel looks up its
+    rectified position (nearest, so depths do not blend across edges).
+    """
+    H = rect.H1 if which == 1 else rect.H2
+    cx = rect.cx1 if which == 1 else rect.cx2
+    ys, xs = np.mgrid[0:view.height, 0:view.width].astype(np.float64)
+    pix = np.stack([xs + 0.5, ys + 0.5, np.ones_like(xs)], axis=-1) @ H.T  # pixel centres at +0.5
+    u, v = pix[..., 0] / pix[..., 2], pix[..., 1] / pix[..., 2]
+    d = cv2.remap(disparity, (u - 0.5).astype(np.float32), (v - 0.5).astype(np.float32), cv2.INTER_NEAREST,
+                  borderMode=cv2.BORDER_CONSTANT, borderValue=float("nan"))
+    d_true = d + rect.d_offset
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z_rect = np.where(d_true > 0, rect.f * rect.baseline / d_true, np.nan)
+    p_rect = np.stack([(u - cx) / rect.f * z_rect, (v - rect.cy) / rect.f * z_rect, z_rect], axis=-1)
+    rotation = view.R @ rect.rotation.T  # rectified frame to this camera's (same centre)
+    depth = p_rect @ rotation[2]
+    return np.nan_to_num(depth, nan=0.0).astype(np.float32)
+
+
+def trim_edges(depth: np.ndarray, relative_jump: float = 0.03, radius: int = 1) -> np.ndarray:
+    """Drop depths within ``radius`` px of a jump (neighbouring pixels differing by more than
+    ``relative_jump`` x depth), where SGBM smears a foreground edge over the background. Holes are
+    not edges: SGBM's speckled maps would lose most of their pixels."""
+    valid = depth > 0
+    d = np.where(valid, depth, 0).astype(np.float32)
+    jump = np.zeros(depth.shape, bool)
+    dx = np.abs(d[:, 1:] - d[:, :-1]) > relative_jump * np.maximum(d[:, 1:], d[:, :-1])
+    dy = np.abs(d[1:] - d[:-1]) > relative_jump * np.maximum(d[1:], d[:-1])
+    jump[:, 1:] |= dx
+    jump[:, :-1] |= dx
+    jump[1:] |= dy
+    jump[:-1] |= dy
+    kernel = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    near = cv2.dilate(jump.astype(np.uint8), kernel) > 0
+    return np.where(valid & ~near, depth, 0).astype(np.float32)
+
+
+def merge_depths(depths: list[np.ndarray], agreement: float = 0.01) -> np.ndarray:
+    """One depth map from several (0 = none): the mean of the estimates within ``agreement`` of their
+    median; pixels with a single estimate keep it (fusion checks it against the other images)."""
+    stack = np.stack(depths).astype(np.float32)
+    stack[stack <= 0] = np.nan
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # pixels without any estimate: all-NaN slices
+        median = np.nanmedian(stack, axis=0)
+        close = np.abs(stack - median) <= agreement * median
+        merged = np.nanmean(np.where(close, stack, np.nan), axis=0)
+    return np.nan_to_num(merged, nan=0.0).astype(np.float32)
+
+
+def normals_from_depth(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(H, W, 3) unit normals in the camera frame, facing the camera; 0 where undefined."""
+    h, w = depth.shape
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    x = (xs + 0.5 - K[0, 2]) / K[0, 0] * depth
+    y = (ys + 0.5 - K[1, 2]) / K[1, 1] * depth
+    P = np.stack([x, y, depth], axis=-1)
+    du = np.zeros_like(P)
+    dv = np.zeros_like(P)
+    du[:, 1:-1] = P[:, 2:] - P[:, :-2]
+    dv[1:-1] = P[2:] - P[:-2]
+    n = np.cross(dv, du)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    valid = depth > 0
+    valid[:, 1:-1] &= (depth[:, 2:] > 0) & (depth[:, :-2] > 0)
+    valid[1:-1] &= (depth[2:] > 0) & (depth[:-2] > 0)
+    valid[[0, -1], :] = False
+    valid[:, [0, -1]] = False
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = np.where(valid[..., None] & (norm > 0), n / norm, 0)
+    flip = np.sum(n * P, axis=-1) > 0
+    n[flip] *= -1
+    return n.astype(np.float32)
+
+
+def sgbm_depth_maps(dense_dir: Path, neighbours: int = 2, box: np.ndarray | None = None,
+                    progress: Callable[[float], None] | None = None,
+                    should_cancel: Callable[[], bool] | None = None) -> dict:
+    """Depth and normal maps of every undistorted image in ``dense_dir`` by rectified SGBM pairs.
+
+    Returns stats: pairs, images with depth, mean valid fraction of the depth maps.
+    """
+    import pycolmap
+
+    dense_dir = Path(dense_dir)
+    reconstruction = pycolmap.Reconstruction(str(dense_dir / "sparse"))
+    views = views_of(reconstruction)
+    pairs = stereo_pairs(reconstruction, neighbours, box=box)
+    if not pairs:
+        raise PhenoMVSError("no stereo pairs: neighbouring photos share too few points or are too far apart "
+                            "(take photos 5-15 degrees apart)")
+    images: dict[int, np.ndarray] = {}
+
+    def image(image_id: int) -> np.ndarray:
+        if image_id not in images:
+            path = dense_dir / "images" / views[image_id].name
+            images[image_id] = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+        return images[image_id]
+
+    per_view: dict[int, list[np.ndarray]] = {}
+    for k, (a, b, points) in enumerate(pairs):
+        if should_cancel is not None and should_cancel():
+            from phenomvs.reconstruct.progress import Cancelled
+            raise Cancelled("reconstruction cancelled")
+        # The left image is the one whose partner lies to its right (positive disparities).
+        va, vb = views[a], views[b]
+        if (va.R @ vb.centre + va.t)[0] < 0:
+            va, vb = vb, va
+        rect = rectify(va, vb, points)
+        if rect is not None:
+            dl, dr = match_pair(image(va.image_id), image(vb.image_id), rect)
+            per_view.setdefault(va.image_id, []).append(trim_edges(depth_in_view(va, dl, rect, 1)))
+            per_view.setdefault(vb.image_id, []).append(trim_edges(depth_in_view(vb, dr, rect, 2)))
+        if progress is not None:
+            progress((k + 1) / len(pairs))
+    depth_dir = dense_dir / "stereo" / "depth_maps"
+    normal_dir = dense_dir / "stereo" / "normal_maps"
+    fractions = []
+    written = []
+    for image_id, depths in per_view.items():
+        view = views[image_id]
+        depth = merge_depths(depths)
+        valid = depth > 0
+        if valid.sum() < 100:
+            continue
+        normals = normals_from_depth(depth, view.K)
+        depth[np.all(normals == 0, axis=-1)] = 0
+        fractions.append(float((depth > 0).mean()))
+        target = depth_dir / f"{view.name}.geometric.bin"
+        target.parent.mkdir(parents=True, exist_ok=True)
+        (normal_dir / view.name).parent.mkdir(parents=True, exist_ok=True)
+        d = depth[depth > 0]
+        pycolmap.DepthMap.from_array(depth, float(d.min()), float(d.max())).write(str(target))
+        pycolmap.NormalMap.from_array(normals).write(str(normal_dir / f"{view.name}.geometric.bin"))
+        written.append(view.name)
+    if not written:
+        raise PhenoMVSError("dense matching found no depth (textureless or blurred photos?)")
+    (dense_dir / "stereo" / "fusion.cfg").write_text("".join(f"{name}\n" for name in sorted(written)))
+    return {"method": "sgbm", "pairs": len(pairs), "images_with_depth": len(written),
+            "mean_valid_fraction": float(np.mean(fractions))}
+
+
+def patch_match(dense_dir: Path) -> dict:
+    """COLMAP's PatchMatch stereo (needs a CUDA build of pycolmap), geometric depth and normal maps."""
+    import pycolmap
+
+    options = pycolmap.PatchMatchOptions()
+    options.geom_consistency = True
+    pycolmap.patch_match_stereo(dense_dir, workspace_format="COLMAP", options=options)
+    return {"method": "patch_match"}

@@ -1,0 +1,84 @@
+"""Sparse reconstruction from the verified matches: cameras, poses and 3D points (COLMAP model)."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from phenomvs.errors import PhenoMVSError
+
+
+def map_sparse(database_path: Path, image_dir: Path, out_dir: Path, n_photos: int, mapper: str = "incremental",
+               num_threads: int = -1, seed: int = 0, cancellation_token=None):
+    """Run COLMAP's mapper and keep the largest model, written to ``out_dir/model`` (binary).
+
+    Returns ``(reconstruction, stats)``, ``stats`` with ``registered``, ``mean_reprojection_error``
+    (px), ``mean_track_length``, ``points`` and ``models`` (how many disconnected models came out).
+    Raises PhenoMVSError when nothing reconstructs (no initial pair: too little overlap or texture).
+    """
+    import pycolmap
+
+    out_dir = Path(out_dir)
+    if out_dir.exists():
+        shutil.rmtree(out_dir)
+    (out_dir / "mapper").mkdir(parents=True)
+    if seed is not None:
+        pycolmap.set_random_seed(seed)
+    if mapper == "global":
+        options = pycolmap.GlobalPipelineOptions()
+        options.num_threads = num_threads
+        options.random_seed = seed
+        options.min_model_size = 3
+        models = pycolmap.global_mapping(database_path, image_dir, out_dir / "mapper", options)
+    else:
+        options = pycolmap.IncrementalPipelineOptions()
+        options.num_threads = num_threads
+        options.random_seed = seed
+        options.min_model_size = 3
+        models = pycolmap.incremental_mapping(database_path, image_dir, out_dir / "mapper", options,
+                                              cancellation_token=cancellation_token)
+    if not models:
+        raise PhenoMVSError("no reconstruction: no pair of photos with enough matches to start from (too little "
+                            "overlap or texture; take photos 10-15 degrees apart round the plant, in focus, "
+                            "against a textured background)")
+    best = max(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()))
+    if best.num_reg_images() < 3:
+        raise PhenoMVSError(f"only {best.num_reg_images()} photos of {n_photos} could be placed (too little overlap "
+                            "between neighbouring photos; take them closer together)")
+    model_dir = out_dir / "model"
+    model_dir.mkdir()
+    best.write_binary(str(model_dir))
+    shutil.rmtree(out_dir / "mapper")
+    return best, model_stats(best, n_photos, len(models))
+
+
+def model_stats(reconstruction, n_photos: int, n_models: int = 1) -> dict:
+    """Registered images, mean reprojection error (px), mean track length and point count of a model."""
+    return {
+        "registered": int(reconstruction.num_reg_images()),
+        "photos": int(n_photos),
+        "mean_reprojection_error": float(reconstruction.compute_mean_reprojection_error()),
+        "mean_track_length": float(reconstruction.compute_mean_track_length()),
+        "points": int(reconstruction.num_points3D()),
+        "models": int(n_models),
+    }
+
+
+def camera_table(reconstruction) -> list[dict]:
+    """Per registered image: name, width, height, fx fy cx cy (COLMAP pixel convention: centre of the
+    top-left pixel at 0.5), world-to-camera ``R`` (3x3) and ``t``, and the centre (world frame)."""
+    rows = []
+    for image_id in sorted(reconstruction.reg_image_ids()):
+        image = reconstruction.image(image_id)
+        camera = reconstruction.camera(image.camera_id)
+        K = camera.calibration_matrix()
+        pose = image.cam_from_world()
+        R = pose.rotation.matrix()
+        t = np.asarray(pose.translation, dtype=float)
+        rows.append({"name": image.name, "width": int(camera.width), "height": int(camera.height),
+                     "model": camera.model_name, "params": [float(v) for v in camera.params],
+                     "fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
+                     "R": R.tolist(), "t": t.tolist(), "centre": (-R.T @ t).tolist()})
+    return rows

@@ -1,0 +1,92 @@
+"""Pairs to match, chosen from the capture, then SIFT matching and geometric verification.
+
+``ring`` pairs suit photos taken walking round the plant, one ring a group: each photo with its
+``overlap`` successors in its own ring, cyclically (the last photos pair with the first: loop
+closure), and with the photos at the same angle (the same fraction of the ring) in every other
+ring. Its pairs grow linearly with the photos, exhaustive matching's quadratically.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from phenomvs.reconstruct.intake import IntakeResult
+
+
+def ring_pairs(groups: list[list[str]], overlap: int = 6, cross: int = 2) -> list[tuple[str, str]]:
+    """Unordered image pairs for ring captures.
+
+    ``groups``: image names, each list one ring in capture order. Within a ring of n photos, i
+    pairs with ``i+1 .. i+k`` modulo n, ``k = min(overlap, n / 6)`` (at least 2); across rings, photo i of a ring of n pairs with the
+    ``2*cross + 1`` photos of the other ring (of m) nearest index ``i*m/n``. Sorted, no duplicates.
+    """
+    pairs: set[tuple[str, str]] = set()
+
+    def add(a: str, b: str) -> None:
+        if a != b:
+            pairs.add((a, b) if a < b else (b, a))
+
+    for ring in groups:
+        n = len(ring)
+        # Photos more than ~60 degrees apart round a ring rarely match: cap the overlap at n / 6.
+        reach = max(2, min(overlap, round(n / 6), n - 1))
+        for i in range(n):
+            for k in range(1, reach + 1):
+                add(ring[i], ring[(i + k) % n])
+    for gi, ring_a in enumerate(groups):
+        for ring_b in groups[gi + 1:]:
+            n, m = len(ring_a), len(ring_b)
+            for i in range(n):
+                centre = round(i * m / n)
+                for k in range(-cross, cross + 1):
+                    add(ring_a[i], ring_b[(centre + k) % m])
+    return sorted(pairs)
+
+
+def exhaustive_pairs(names: list[str]) -> list[tuple[str, str]]:
+    names = sorted(names)
+    return [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
+
+
+def choose_matcher(n_photos: int, matcher: str = "auto", exhaustive_max: int = 25) -> str:
+    """``auto``: exhaustive for small sets (every pair is cheap and robust to any order), ring beyond."""
+    if matcher != "auto":
+        return matcher
+    return "exhaustive" if n_photos <= exhaustive_max else "ring"
+
+
+def match(intake: IntakeResult, database_path: Path, work_dir: Path, matcher: str = "auto",
+          exhaustive_max: int = 25, overlap: int = 6, num_threads: int = -1, cancellation_token=None) -> dict:
+    """Match the database's features over the chosen pairs; verified pairs go into the database.
+
+    Returns ``{"matcher": name, "pairs": n pairs matched, "verified_pairs": n}``.
+    """
+    import pycolmap
+
+    work_dir = Path(work_dir)
+    work_dir.mkdir(parents=True, exist_ok=True)
+    names = [p.name for p in intake.photos]
+    chosen = choose_matcher(len(names), matcher, exhaustive_max)
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = num_threads
+    device = pycolmap.Device.cpu
+    if chosen == "sequential":
+        pairing = pycolmap.SequentialPairingOptions(overlap=overlap * 2, quadratic_overlap=True)
+        pycolmap.match_sequential(database_path, matching_options=matching, pairing_options=pairing,
+                                  device=device, cancellation_token=cancellation_token)
+        n_pairs = -1
+    else:
+        if chosen == "exhaustive":
+            pairs = exhaustive_pairs(names)
+        else:
+            pairs = ring_pairs([[p.name for p in group] for group in intake.groups().values()], overlap)
+        pair_file = work_dir / "pairs.txt"
+        pair_file.write_text("".join(f"{a} {b}\n" for a, b in pairs))
+        pairing = pycolmap.ImportedPairingOptions()
+        pairing.match_list_path = str(pair_file)
+        pycolmap.match_image_pairs(database_path, matching_options=matching, pairing_options=pairing,
+                                   device=device, cancellation_token=cancellation_token)
+        n_pairs = len(pairs)
+    with pycolmap.Database.open(database_path) as db:
+        verified = db.num_verified_image_pairs()
+    return {"matcher": chosen, "pairs": n_pairs, "verified_pairs": int(verified)}
