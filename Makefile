@@ -35,10 +35,15 @@ lint: setup
 test-fast: setup
 	$(PY) -m pytest -m 'not slow'
 
-## Time, memory and accuracy; writes bench/results/*.json and prints tables for docs/benchmarks.md.
+## Time, memory and accuracy of every stage; writes bench/results/*.json and prints the tables of docs/benchmarks.md.
 bench: setup
 	$(PY) bench/run_bench.py
 	$(PY) bench/bench_skeleton.py
+	$(PY) bench/bench_render.py
+	$(PY) bench/bench_reconstruct.py
+	$(PY) bench/bench_rig.py
+	$(PY) bench/bench_fruit.py
+	$(PY) bench/bench_api.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info shared/*.egg-info services/*/*.egg-info

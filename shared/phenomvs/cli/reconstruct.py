@@ -8,9 +8,6 @@ from pathlib import Path
 
 from phenomvs.cli.args import positive_int
 
-#: ``process`` measures what lies above this depth under the ground (m), when the ground is known.
-BELOW_GROUND = 0.02
-
 
 def register(commands) -> None:
     rec = commands.add_parser("reconstruct", help="photos of a plant to a metric dense cloud",
@@ -18,6 +15,9 @@ def register(commands) -> None:
                                           "one per camera ring) with pycolmap: sparse model, cameras, dense cloud "
                                           "(metres, z up, ground at z = 0 when markers are seen) and a report.")
     _add_reconstruct_arguments(rec)
+    rec.add_argument("--rig", type=Path, metavar="RIG",
+                     help="calibrated cameras (a rig file, a HALCON folder or a COLMAP text model): no pose "
+                          "estimation; silhouettes and voxel carving, as 'phenomvs rig reconstruct' (see docs/rig.md)")
     rec.set_defaults(run=run_reconstruct)
     proc = commands.add_parser("process", help="photos to traits: reconstruct, then measure the cloud",
                                description="Reconstruct PHOTO_DIR into OUT/reconstruction, then measure the dense "
@@ -102,6 +102,13 @@ def summary_lines(report: dict) -> list[str]:
 def run_reconstruct(args: argparse.Namespace) -> int:
     from phenomvs.report import dumps
 
+    if args.rig is not None:
+        from phenomvs.cli.rig import summary_text
+        from phenomvs.rig import RigOptions, reconstruct_rig
+
+        rig_result = reconstruct_rig(args.photos, args.rig, args.out, RigOptions())
+        print(dumps(rig_result.report) if args.json else summary_text(rig_result))
+        return 0
     result = _reconstruct(args, args.out)
     if args.json:
         print(dumps(result.report))
@@ -112,19 +119,13 @@ def run_reconstruct(args: argparse.Namespace) -> int:
 
 
 def run_process(args: argparse.Namespace) -> int:
-    from phenomvs.cloud.io import read_cloud
     from phenomvs.pipeline import MeasureOptions, measure_plant
     from phenomvs.pipeline.outputs import write_plant_outputs
+    from phenomvs.reconstruct.pipeline import traits_input
     from phenomvs.report import dumps, trait_table
 
     result = _reconstruct(args, args.out / "reconstruction")
-    summary = result.report["summary"]
-    # Markers give the ground's normal; otherwise the traits stage finds the ground itself.
-    up = (0.0, 0.0, 1.0) if summary["gravity"] == "markers" else None
-    cloud = read_cloud(result.cloud_path)
-    if summary["ground_at_z0"]:
-        # The floor round a pot and the markers lie below the soil surface (z = 0): not the plant's ground.
-        cloud = cloud.select(cloud.points[:, 2] > -BELOW_GROUND)
+    cloud, up = traits_input(result.out_dir)
     measurement = measure_plant(cloud, MeasureOptions(up=up))
     write_plant_outputs(args.out, measurement)
     if args.json:

@@ -8,14 +8,13 @@ HTTP; the worker turns a :class:`StageOutput` into artifacts and observations.
 
 | stage         | needs                      | writes                                                  |
 |---------------|----------------------------|---------------------------------------------------------|
-| `reconstruct` | photos (capture uploads)   | `dense.ply` (metres, z up), sparse model, cameras, report |
+| `reconstruct` | photos (capture uploads)   | `cloud.ply` (metres, z up), sparse model, cameras, report |
 | `traits`      | a cloud: `reconstruct`'s or the uploaded one | `traits.json`, `plant.ply`, skeleton, `plant.png` |
 | `fruit`       | one or two fruit clouds    | `fruit.json`, `fruit.ply`                               |
 """
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,12 +39,28 @@ class _Options(BaseModel):
 
 
 class ReconstructOptions(_Options):
-    working_size: int = Field(1600, ge=320, le=8000, description="longest image side the photos are scaled to (px)")
-    matching: Literal["auto", "exhaustive", "sequential"] = Field(
-        "auto", description="auto: exhaustive for small sets, sequential with loop closure for rings")
+    """The options of :class:`phenomvs.reconstruct.ReconstructOptions` a job may set (lengths in mm here)."""
+
+    working_size: int = Field(1600, ge=0, le=8000, description="longer image side the photos are scaled to (px; "
+                                                               "0 keeps the size)")
+    dense_size: int = Field(1000, ge=200, le=8000, description="longer side of the depth maps (px)")
+    matcher: Literal["auto", "exhaustive", "ring", "sequential"] = Field(
+        "auto", description="auto: exhaustive for small sets, else neighbours in each ring with loop closure")
     mapper: Literal["incremental", "global"] = "incremental"
-    marker_size_mm: float | None = Field(None, gt=0, le=1000, description="side of the printed ArUco markers")
+    dense: Literal["auto", "sgbm", "patch_match", "none"] = Field(
+        "auto", description="auto: COLMAP's PatchMatch on a CUDA machine, else semi-global matching on the CPU")
+    marker_size_mm: float = Field(40.0, gt=0, le=1000, description="side of the printed ArUco markers")
+    marker_height_mm: float = Field(0.0, ge=-1000, le=1000, description="height of the markers above the soil "
+                                                                        "surface (negative: on the floor)")
     scale_factor: float | None = Field(None, gt=0, description="metres per model unit, when no markers are seen")
+
+    def core(self):
+        """These options as :class:`phenomvs.reconstruct.ReconstructOptions` (metres)."""
+        from phenomvs.reconstruct import ReconstructOptions as CoreOptions
+
+        return CoreOptions(working_size=self.working_size, dense_size=self.dense_size, matcher=self.matcher,
+                           mapper=self.mapper, dense=self.dense, marker_side=self.marker_size_mm / 1000,
+                           marker_height=self.marker_height_mm / 1000, scale_factor=self.scale_factor)
 
 
 class TraitsOptions(_Options):
@@ -150,51 +165,52 @@ def run_stage(name: str, context: StageContext) -> StageOutput:
 
 
 def _reconstruct(context: StageContext) -> StageOutput:
-    from phenomvs import reconstruct as reconstruction  # heavy (pycolmap): imported when a job needs it
+    from phenomvs.reconstruct import reconstruct  # heavy (pycolmap): imported when a job needs it
 
-    options = context.options.reconstruct
     out = context.output_dir("reconstruct")
-    result = reconstruction.reconstruct(
-        context.inputs, out, reconstruction.ReconstructOptions.from_job(options.model_dump()),
-        progress=lambda stage, fraction: context.progress(fraction), should_cancel=context.should_cancel)
-    files = [Path(result.cloud_path)]
-    if getattr(result, "cameras_path", None):
-        files.append(Path(result.cameras_path))
-    report = out / "report.json"
-    report.write_text(json.dumps(result.report, indent=1, default=str) + "\n")
-    files.append(report)
-    return StageOutput(files=files)
+    result = reconstruct(context.inputs, out, context.options.reconstruct.core(),
+                         progress=lambda stage, fraction: context.progress(fraction),
+                         should_cancel=context.should_cancel)
+    return StageOutput(files=[p for p in (result.cloud_path, result.cameras_path, result.report_path) if p.is_file()])
+
+
+def _measured_cloud(context: StageContext):
+    """The cloud the traits stage reads and its up direction: the reconstruction's, else the uploaded one."""
+    from phenomvs.cloud.io import read_cloud
+
+    reconstruction = context.workdir / "reconstruct"
+    if (reconstruction / "cloud.ply").is_file():
+        from phenomvs.reconstruct.pipeline import traits_input
+
+        return traits_input(reconstruction)
+    up = context.options.traits.up
+    return read_cloud(stage_cloud(context)), None if up == "auto" else tuple(up)
 
 
 def stage_cloud(context: StageContext) -> Path:
-    """The cloud the measuring stages read: the reconstruction's, else the uploaded one."""
-    dense = context.workdir / "reconstruct" / "dense.ply"
-    if dense.is_file():
-        return dense
+    """The uploaded cloud of a cloud capture."""
     if context.inputs.is_file():
         return context.inputs
-    clouds = sorted(p for p in context.inputs.rglob("*") if p.suffix.lower() in CLOUD_SUFFIXES)
+    clouds = sorted(p for p in context.inputs.rglob("*") if p.suffix.lower() in CLOUD_SUFFIXES) \
+        if context.inputs.is_dir() else []
     if not clouds:
         raise PhenoMVSError("no point cloud to measure: reconstruct the photos first or upload a cloud")
     return clouds[0]
 
 
 def _traits(context: StageContext) -> StageOutput:
-    from phenomvs.cloud.io import read_cloud
     from phenomvs.pipeline.outputs import write_plant_outputs
     from phenomvs.pipeline.plant import STAGES, MeasureOptions, measure_plant
 
     options = context.options.traits
-    cloud = read_cloud(stage_cloud(context))
+    cloud, up = _measured_cloud(context)
 
     def progress(stage: str, fraction: float) -> None:
         context.check_canceled()
         context.progress(min(fraction, (STAGES.index(stage) + 1) / len(STAGES)) * 0.95)
 
-    measurement = measure_plant(
-        cloud, MeasureOptions(up=None if options.up == "auto" else tuple(options.up),
-                              labels_field=options.labels_field, organs=options.organs,
-                              skeleton_method=options.skeleton_method), progress=progress)
+    measurement = measure_plant(cloud, MeasureOptions(up=up, labels_field=options.labels_field, organs=options.organs,
+                                                      skeleton_method=options.skeleton_method), progress=progress)
     files = write_plant_outputs(context.output_dir("traits"), measurement)
     return StageOutput(files=files, result=measurement.result)
 

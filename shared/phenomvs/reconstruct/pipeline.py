@@ -308,3 +308,25 @@ def _sparse_cloud(model_dir: Path):
     xyz = np.array([p.xyz for p in points.values()], dtype=np.float64).reshape(-1, 3)
     rgb = np.array([p.color for p in points.values()], dtype=np.float32).reshape(-1, 3) / 255.0
     return PointCloud(xyz, colors=rgb)
+
+
+#: Points this far below the soil surface (m) are the floor round the pot and the markers, not plant.
+BELOW_GROUND = 0.02
+
+
+def traits_input(out_dir: Path):
+    """The cloud and up direction the traits stage measures after a reconstruction in ``out_dir``.
+
+    Where the markers gave gravity and the ground (``z = 0`` is the soil surface), ``up`` is ``+z``
+    and the points below the soil (floor, markers) are dropped; otherwise ``up`` is ``None`` and the
+    traits stage finds the ground itself.
+    """
+    from phenomvs.cloud.io import read_cloud
+
+    out_dir = Path(out_dir)
+    summary = json.loads((out_dir / "report.json").read_text())["summary"]
+    cloud = read_cloud(out_dir / "cloud.ply")
+    up = (0.0, 0.0, 1.0) if summary.get("gravity") == "markers" else None
+    if summary.get("ground_at_z0"):
+        cloud = cloud.select(cloud.points[:, 2] > -BELOW_GROUND)
+    return cloud, up

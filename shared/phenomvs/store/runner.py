@@ -63,6 +63,8 @@ class Runner:
         self.storage = LocalStorage(settings.storage_dir)
         # How long a silent worker is trusted with its stage (s); tests shorten it.
         self.stale_after_s = float(os.environ.get("PHENOMVS_STALE_AFTER_S", jobs.STALE_AFTER_S))
+        # How long a queued job may sit on an empty queue before its message counts as lost (s); tests shorten it.
+        self.queued_grace_s = float(os.environ.get("PHENOMVS_QUEUED_GRACE_S", 60.0))
 
     # ----------------------------------------------------------------- one stage
 
@@ -160,7 +162,7 @@ class Runner:
         key = stored.relative_to(self.storage.root).as_posix()
         kind, media_type = PLANT_OUTPUTS.get(stored.name, (None, None))
         if kind is None:
-            kind = {"dense.ply": "dense_cloud", "report.json": "report", "cameras.json": "cameras"}.get(
+            kind = {"cloud.ply": "dense_cloud", "report.json": "report", "cameras.json": "cameras"}.get(
                 stored.name, Path(stored.name).stem)
             media_type = mimetypes.guess_type(stored.name)[0] or "application/octet-stream"
         return Artifact(project_id=job.project_id, capture_id=job.capture_id, job_id=job.id, stage=stage, kind=kind,
@@ -174,7 +176,8 @@ class Runner:
 
         empty = {queue for queue, depth in queue_depths(self.settings).items() if depth == 0}
         with self.sessions() as session:
-            return jobs.orphaned_jobs(session, empty, stale_after_s=self.stale_after_s)
+            return jobs.orphaned_jobs(session, empty, stale_after_s=self.stale_after_s,
+                                      queued_grace_s=self.queued_grace_s)
 
 
 class _Monitor(threading.Thread):

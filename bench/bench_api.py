@@ -1,6 +1,6 @@
 """In-process API timings (FastAPI TestClient, one client): job status polls and a project's time series.
 
-Usage: .venv/bin/python services/api/bench/bench_api.py [DATABASE_URL]   (default: a temporary SQLite file)
+Usage: .venv/bin/python bench/bench_api.py [DATABASE_URL]   (default: a temporary SQLite file)
 The database is migrated and filled with PLANTS × TRAITS × DATES observations first. This measures the
 route's own cost (no network, no concurrency); the loaded, over-HTTP figures are issue 8's benchmark.
 """
