@@ -59,12 +59,10 @@ def test_dense_cloud_against_the_true_mesh(processed):
     assert accuracy["f_score_5mm"] >= 0.8, accuracy
 
 
-@pytest.mark.xfail(strict=True, reason="isolate_plant keeps one leaf of the reconstructed cloud: at 640 px the stem "
-                   "comes out as dotted points, so the leaves are not connected pieces (the cloud itself reaches the "
-                   "true height; see the reconstruction report of task B)")
 def test_traits_from_the_reconstructed_cloud(processed):
     capture, out = processed
     truth = json.loads((capture / "truth.json").read_text())
     traits = json.loads((out / "traits.json").read_text())
     assert (out / "plant.ply").exists()
-    assert traits["plant_height"] == pytest.approx(truth["plant_height"], rel=0.05)
+    for name in ("plant_height", "plant_width", "plant_depth"):
+        assert traits[name] == pytest.approx(truth[name], rel=0.05), name

@@ -119,14 +119,14 @@ def run_reconstruct(args: argparse.Namespace) -> int:
 
 
 def run_process(args: argparse.Namespace) -> int:
-    from phenomvs.pipeline import MeasureOptions, measure_plant
+    from phenomvs.pipeline import measure_plant
     from phenomvs.pipeline.outputs import write_plant_outputs
     from phenomvs.reconstruct.pipeline import traits_input
     from phenomvs.report import dumps, trait_table
 
     result = _reconstruct(args, args.out / "reconstruction")
-    cloud, up = traits_input(result.out_dir)
-    measurement = measure_plant(cloud, MeasureOptions(up=up))
+    cloud, options = traits_input(result.out_dir)
+    measurement = measure_plant(cloud, options)
     write_plant_outputs(args.out, measurement)
     if args.json:
         print(dumps({"reconstruction": result.report["summary"], "traits": measurement.result}))

@@ -16,7 +16,7 @@ HTTP; the worker turns a :class:`StageOutput` into artifacts and observations.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -175,16 +175,21 @@ def _reconstruct(context: StageContext) -> StageOutput:
 
 
 def _measured_cloud(context: StageContext):
-    """The cloud the traits stage reads and its up direction: the reconstruction's, else the uploaded one."""
+    """The cloud the traits stage reads and its measure options: the reconstruction's, else the uploaded one."""
     from phenomvs.cloud.io import read_cloud
+    from phenomvs.pipeline.plant import MeasureOptions
 
+    options = context.options.traits
+    chosen = {"labels_field": options.labels_field, "organs": options.organs,
+              "skeleton_method": options.skeleton_method}
     reconstruction = context.workdir / "reconstruct"
     if (reconstruction / "cloud.ply").is_file():
         from phenomvs.reconstruct.pipeline import traits_input
 
-        return traits_input(reconstruction)
-    up = context.options.traits.up
-    return read_cloud(stage_cloud(context)), None if up == "auto" else tuple(up)
+        cloud, measure = traits_input(reconstruction)
+        return cloud, replace(measure, **chosen)
+    up = None if options.up == "auto" else tuple(options.up)
+    return read_cloud(stage_cloud(context)), MeasureOptions(up=up, **chosen)
 
 
 def stage_cloud(context: StageContext) -> Path:
@@ -200,17 +205,15 @@ def stage_cloud(context: StageContext) -> Path:
 
 def _traits(context: StageContext) -> StageOutput:
     from phenomvs.pipeline.outputs import write_plant_outputs
-    from phenomvs.pipeline.plant import STAGES, MeasureOptions, measure_plant
+    from phenomvs.pipeline.plant import STAGES, measure_plant
 
-    options = context.options.traits
-    cloud, up = _measured_cloud(context)
+    cloud, measure_options = _measured_cloud(context)
 
     def progress(stage: str, fraction: float) -> None:
         context.check_canceled()
         context.progress(min(fraction, (STAGES.index(stage) + 1) / len(STAGES)) * 0.95)
 
-    measurement = measure_plant(cloud, MeasureOptions(up=up, labels_field=options.labels_field, organs=options.organs,
-                                                      skeleton_method=options.skeleton_method), progress=progress)
+    measurement = measure_plant(cloud, measure_options, progress=progress)
     files = write_plant_outputs(context.output_dir("traits"), measurement)
     return StageOutput(files=files, result=measurement.result)
 

@@ -312,16 +312,23 @@ def _sparse_cloud(model_dir: Path):
 
 #: Points this far below the soil surface (m) are the floor round the pot and the markers, not plant.
 BELOW_GROUND = 0.02
+#: Gaps (m) bridged when the plant is cut out of a reconstruction. Thin stems come out of multi-view
+#: stereo as dotted points (at 640 px a 5 mm stem is a pixel or two wide), so the plant falls apart in
+#: pieces several centimetres apart; the dense stage has already cropped the scene to the plant's region,
+#: so there is little else to take in by bridging wider gaps than a scanned cloud needs.
+ATTACH_DISTANCE = 0.10
 
 
 def traits_input(out_dir: Path):
-    """The cloud and up direction the traits stage measures after a reconstruction in ``out_dir``.
+    """The cloud the traits stage measures after a reconstruction in ``out_dir``, and how to measure it.
 
-    Where the markers gave gravity and the ground (``z = 0`` is the soil surface), ``up`` is ``+z``
-    and the points below the soil (floor, markers) are dropped; otherwise ``up`` is ``None`` and the
-    traits stage finds the ground itself.
+    Returns ``(cloud, MeasureOptions)``. Where the markers gave gravity and the ground (``z = 0`` is
+    the soil surface), ``up`` is ``+z`` and the points below the soil (floor, markers) are dropped;
+    otherwise ``up`` is ``None`` and the traits stage finds the ground itself.
     """
     from phenomvs.cloud.io import read_cloud
+    from phenomvs.cloud.isolate import IsolationOptions
+    from phenomvs.pipeline import MeasureOptions
 
     out_dir = Path(out_dir)
     summary = json.loads((out_dir / "report.json").read_text())["summary"]
@@ -329,4 +336,4 @@ def traits_input(out_dir: Path):
     up = (0.0, 0.0, 1.0) if summary.get("gravity") == "markers" else None
     if summary.get("ground_at_z0"):
         cloud = cloud.select(cloud.points[:, 2] > -BELOW_GROUND)
-    return cloud, up
+    return cloud, MeasureOptions(up=up, isolation=IsolationOptions(attach_distance=ATTACH_DISTANCE))
