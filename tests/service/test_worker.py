@@ -18,7 +18,18 @@ from sqlalchemy import func, select
 from phenomvs.cloud.io import write_cloud
 from phenomvs.store import jobs
 from phenomvs.store.db import make_engine, session_factory, transaction
-from phenomvs.store.models import Artifact, Base, Capture, CaptureSource, Job, JobState, Observation, Plant, Project
+from phenomvs.store.models import (
+    Artifact,
+    Base,
+    Capture,
+    CaptureKind,
+    CaptureSource,
+    Job,
+    JobState,
+    Observation,
+    Plant,
+    Project,
+)
 from phenomvs.store.runner import Runner
 from phenomvs.store.settings import ServiceSettings
 from phenomvs.store.storage import LocalStorage
@@ -39,8 +50,11 @@ def _schema(url: str) -> None:
     Base.metadata.create_all(make_engine(url))
 
 
-def _cloud_job(settings: ServiceSettings, cloud, stages=("traits",), options=None) -> int:
-    """A project, plant, capture with an uploaded cloud, and a queued job on it; returns the job id."""
+def _cloud_job(settings: ServiceSettings, cloud, stages=("traits",), options=None, kind=CaptureKind.plant) -> int:
+    """A project, plant, capture with uploaded cloud(s), and a queued job on it; returns the job id.
+
+    ``cloud`` is one cloud, or a list of them (a fruit's two captures).
+    """
     storage = LocalStorage(settings.storage_dir)
     sessions = session_factory(make_engine(settings.database_url))
     with transaction(sessions) as session:
@@ -50,15 +64,17 @@ def _cloud_job(settings: ServiceSettings, cloud, stages=("traits",), options=Non
         plant = Plant(project_id=project.id, code="10-53", row=10, column=53)
         session.add(plant)
         session.flush()
-        capture = Capture(project_id=project.id, plant_id=plant.id, source=CaptureSource.cloud,
+        capture = Capture(project_id=project.id, plant_id=plant.id, source=CaptureSource.cloud, kind=kind,
                           captured_at=datetime(2026, 5, 1, 9, tzinfo=timezone.utc))
         session.add(capture)
         session.flush()
-        key = f"projects/{project.id}/captures/{capture.id}/cloud/plant.ply"
-        path = write_cloud(settings.storage_dir / "upload.ply", cloud)
-        stored = storage.put_file(key, path)
-        session.add(Artifact(project_id=project.id, capture_id=capture.id, kind="cloud", name="plant.ply", path=key,
-                             media_type="application/octet-stream", size=stored.size, sha256=stored.sha256))
+        for index, one in enumerate(cloud if isinstance(cloud, list) else [cloud]):
+            name = f"cloud_{index}.ply"
+            key = f"projects/{project.id}/captures/{capture.id}/cloud/{name}"
+            stored = storage.put_file(key, write_cloud(settings.storage_dir / name, one))
+            session.add(Artifact(project_id=project.id, capture_id=capture.id, kind="cloud", name=name, path=key,
+                                 media_type="application/octet-stream", size=stored.size, sha256=stored.sha256))
+            session.flush()
         job = Job(project_id=project.id, capture_id=capture.id, stages=list(stages), options=options or {})
         session.add(job)
         session.flush()
@@ -169,6 +185,25 @@ def test_traits_stage_stores_artifacts_and_observations_and_a_rerun_replaces_the
         job.state, job.stage_progress, job.progress = JobState.queued, {}, 0.0
     assert runner.run(job_id, "traits").claim is jobs.Claim.run
     assert sorted(_observations(settings, job_id)) == before
+
+
+def test_a_fruit_job_measures_its_two_captures_and_stores_the_fruit_traits(tmp_path):
+    from phenomvs.synth.fruit import make_fruit_twin
+
+    settings = _settings(tmp_path, f"sqlite:///{tmp_path / 'db.sqlite'}")
+    _schema(settings.database_url)
+    fruit = make_fruit_twin(seed=3)
+    job_id = _cloud_job(settings, [fruit.captures["A"].cloud, fruit.captures["B"].cloud], stages=("fruit",),
+                        kind=CaptureKind.fruit)
+    Runner(settings, worker="test").run(job_id, "fruit")
+    job = _job(settings, job_id)
+    assert job.state == JobState.succeeded, job.error
+    with session_factory(make_engine(settings.database_url))() as session:
+        values = dict(session.execute(select(Observation.trait, Observation.value)).all())
+        names = set(session.scalars(select(Artifact.name).where(Artifact.job_id == job_id)))
+    assert {"fruit.json", "fruit.ply"} <= names
+    assert values["transverse_diameter"] == pytest.approx(fruit.truth["transverse_diameter"], rel=0.02)
+    assert values["fruit_volume"] == pytest.approx(fruit.truth["fruit_volume"], rel=0.05)
 
 
 def test_a_bad_cloud_fails_the_job_with_an_actionable_error(tmp_path):

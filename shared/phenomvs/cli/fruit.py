@@ -41,6 +41,7 @@ def run_fruit(args: argparse.Namespace) -> int:
     from phenomvs.cloud.io import read_cloud
     from phenomvs.cloud.register import read_pairs
     from phenomvs.fruit import measure_fruit
+    from phenomvs.fruit.outputs import write_fruit_outputs
     from phenomvs.report import dumps
 
     pairs = None if args.pairs is None else read_pairs(args.pairs)
@@ -49,7 +50,7 @@ def run_fruit(args: argparse.Namespace) -> int:
     names = (str(args.cloud_a), str(args.cloud_b))
     measurement = measure_fruit(cloud_a, cloud_b, pairs=pairs, names=names)
     if args.out is not None:
-        _write_outputs(args.out, measurement)
+        write_fruit_outputs(args.out, measurement)
     print(dumps(measurement.result) if args.json else fruit_table(measurement.result))
     return 0
 
@@ -82,21 +83,6 @@ def fruit_table(result: dict) -> str:
     for warning in result["quality"]["warnings"]:
         lines.append(f"warning: {warning}")
     return "\n".join(lines)
-
-
-def _write_outputs(out: Path, measurement) -> None:
-    from phenomvs.cloud.io import write_cloud, write_mesh
-    from phenomvs.cloud.pointcloud import PointCloud
-    from phenomvs.fruit.picture import fruit_picture
-    from phenomvs.report import dumps
-
-    out.mkdir(parents=True, exist_ok=True)
-    write_cloud(out / "fruit.ply", PointCloud(measurement.points, colors=measurement.colors,
-                                              fields={"origin": measurement.origin.astype("int32")}))
-    if measurement.mesh is not None:
-        write_mesh(out / "fruit_mesh.ply", measurement.mesh)
-    (out / "fruit.json").write_text(dumps(measurement.result) + "\n")
-    fruit_picture(out / "fruit.png", measurement)
 
 
 def run_synth_fruit(args: argparse.Namespace) -> int:

@@ -219,12 +219,16 @@ def _traits(context: StageContext) -> StageOutput:
 
 
 def _fruit(context: StageContext) -> StageOutput:
-    from phenomvs import fruit  # the fruit traits module
+    from phenomvs.cloud.io import read_cloud
+    from phenomvs.fruit import measure_fruit
+    from phenomvs.fruit.outputs import write_fruit_outputs
 
-    out = context.output_dir("fruit")
     clouds = [context.inputs] if context.inputs.is_file() else sorted(
         p for p in context.inputs.rglob("*") if p.suffix.lower() in CLOUD_SUFFIXES)
     if not 1 <= len(clouds) <= 2:
-        raise PhenoMVSError(f"a fruit capture needs one or two clouds, found {len(clouds)}")
-    result = fruit.measure_fruit_files(clouds, out)
-    return StageOutput(files=sorted(p for p in out.iterdir() if p.is_file()), result=result)
+        raise PhenoMVSError(f"a fruit capture needs one or two clouds (pedicle up, then pedicle to the front), "
+                            f"found {len(clouds)}")
+    context.progress(0.1)
+    measurement = measure_fruit(*(read_cloud(path) for path in clouds), names=tuple(p.name for p in clouds))
+    files = write_fruit_outputs(context.output_dir("fruit"), measurement)
+    return StageOutput(files=files, result=measurement.result)

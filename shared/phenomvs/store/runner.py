@@ -143,13 +143,15 @@ class Runner:
         kinds = PHOTO_KINDS if capture.source == CaptureSource.photos else CLOUD_KINDS
         uploads = session.scalars(select(Artifact).where(Artifact.capture_id == capture.id, Artifact.job_id.is_(None),
                                                          Artifact.kind.in_(kinds))).all()
-        if capture.source == CaptureSource.photos:
-            # The photos keep their group folders (upper/, lower/): links, not copies.
+        if capture.source == CaptureSource.photos or len(uploads) > 1:
+            # Photos keep their group folders (upper/, lower/); a fruit's two clouds keep their order (A, B).
+            # Links, not copies.
             inputs = workdir / "inputs"
             if inputs.exists():
                 shutil.rmtree(inputs)
-            for upload in uploads:
-                link = inputs / upload.name
+            for index, upload in enumerate(sorted(uploads, key=lambda artifact: artifact.id)):
+                name = upload.name if capture.source == CaptureSource.photos else f"{index}_{upload.name}"
+                link = inputs / name
                 link.parent.mkdir(parents=True, exist_ok=True)
                 link.symlink_to(self.storage.path(upload.path))
         else:

@@ -7,10 +7,10 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
-from sqlalchemy import select
+from sqlalchemy import func, select
 
 from phenomvs.store.access import Conflict, get_in_project
-from phenomvs.store.models import Artifact, Capture, CaptureSource, Job, JobState, Plant
+from phenomvs.store.models import Artifact, Capture, CaptureKind, CaptureSource, Job, JobState, Plant
 from phenomvs.store.times import as_utc
 from phenomvs_api import intake, streaming
 from phenomvs_api.deps import DB, Member, Paging, Viewer, paginate, settings, storage
@@ -18,7 +18,7 @@ from phenomvs_api.errors import responses
 from phenomvs_api.idempotency import created, idempotency, request_digest
 from phenomvs_api.schemas import ArtifactOut, CaptureCreate, CaptureOut, Page, UploadOut
 
-router = APIRouter(prefix="/projects/{project_id}/captures", tags=["captures"], responses=responses(401, 404, 422))
+router = APIRouter(prefix="/projects/{project_id}/captures", tags=["captures"], responses=responses(400, 401, 404, 422))
 
 _MULTIPART = {
     "requestBody": {
@@ -161,9 +161,13 @@ async def _upload(request: Request, access, db, capture_id: int, source: Capture
                 files, skipped = intake.check_photos(received, staging, config)
                 rows = intake.store(db, store, capture, files, config.max_images)
             else:
-                if db.scalar(select(Artifact.id).where(Artifact.capture_id == capture.id, Artifact.kind == "cloud",
-                                                       Artifact.job_id.is_(None))) is not None:
-                    raise Conflict(f"capture {capture.id} already has its cloud; make a new capture for another")
+                # A plant capture is one cloud; a fruit capture may be two (pedicle up, then pedicle to the front).
+                most = 2 if capture.kind == CaptureKind.fruit else 1
+                clouds = db.scalar(select(func.count()).select_from(Artifact).where(
+                    Artifact.capture_id == capture.id, Artifact.kind == "cloud", Artifact.job_id.is_(None)))
+                if clouds >= most:
+                    raise Conflict(f"capture {capture.id} already has its {'two clouds' if most == 2 else 'cloud'}; "
+                                   "make a new capture for another")
                 rows, skipped = intake.store(db, store, capture, [intake.check_cloud_upload(received)]), []
             body = UploadOut(capture=CaptureOut.model_validate(capture), added=[artifact_out(r) for r in rows],
                              skipped=skipped)
