@@ -329,14 +329,16 @@ def test_a_worker_killed_mid_stage_leaves_a_job_that_a_new_worker_finishes(postg
 
 
 @pytest.mark.slow
-def test_a_photo_job_runs_its_stages_in_order_on_the_two_queues(postgres_redis, tmp_path):
-    """Stage chaining across queues: a cloud job's traits stage on the traits queue, then done."""
+def test_queued_jobs_run_once_each_and_the_worker_logs_json_lines_with_the_job_id(postgres_redis, tmp_path):
+    import json
+
     from phenomvs.store.queue import enqueue_job
 
     settings = postgres_redis
     twin = make_twin(stage=2, seed=4, n_points=40_000)
     job_ids = [_cloud_job(settings, twin.cloud, options={"traits": {"organs": False}}) for _ in range(2)]
-    worker = _start_worker(settings, tmp_path / "worker.log")
+    log = tmp_path / "worker.log"
+    worker = _start_worker(settings, log)
     try:
         for job_id in job_ids:
             enqueue_job(settings, job_id)
@@ -346,6 +348,10 @@ def test_a_photo_job_runs_its_stages_in_order_on_the_two_queues(postgres_redis, 
             assert job.attempts == 1
     finally:
         _kill(worker, signal.SIGTERM)
+    lines = [json.loads(line) for line in log.read_text().splitlines() if line.startswith("{")]
+    finished = {line["job_id"] for line in lines if line.get("message") == "stage traits finished"}
+    assert finished == set(job_ids)
+    assert all({"time", "level", "logger"} <= set(line) for line in lines)
 
 
 if __name__ == "__main__":

@@ -46,6 +46,8 @@ def make_celery(settings: ServiceSettings, name: str = "phenomvs") -> Celery:
         task_default_queue="traits",
         task_routes={RUN_STAGE: {"queue": "traits"}},
         worker_hijack_root_logger=False,
+        # Our JSON lines go to stderr as they are, not re-logged through Celery's own format.
+        worker_redirect_stdouts=False,
         worker_send_task_events=False,
     )
     return app
