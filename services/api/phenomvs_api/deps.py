@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import asyncio
 import base64
 import binascii
-from collections.abc import Iterator
+import weakref
+from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from typing import Annotated
 
@@ -14,6 +16,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from phenomvs.store import auth
 from phenomvs.store.access import ProjectAccess, project_access
+from phenomvs.store.db import API_DB_CONCURRENCY
 from phenomvs.store.models import ApiKey, Role, User
 from phenomvs.store.settings import ServiceSettings
 from phenomvs.store.storage import LocalStorage
@@ -28,11 +31,32 @@ def storage(request: Request) -> LocalStorage:
     return request.app.state.storage
 
 
-def session(request: Request) -> Iterator[Session]:
-    """A session per request; routes commit what they change, anything else is rolled back."""
-    factory: sessionmaker[Session] = request.app.state.sessions
-    with factory() as db:
-        yield db
+def _gate(request: Request) -> asyncio.Semaphore:
+    """The app's session gate on the running event loop (a test may drive one app from several loops)."""
+    gates = getattr(request.app.state, "db_gates", None)
+    if gates is None:
+        gates = request.app.state.db_gates = weakref.WeakKeyDictionary()
+    loop = asyncio.get_running_loop()
+    if loop not in gates:
+        gates[loop] = asyncio.Semaphore(API_DB_CONCURRENCY)
+    return gates[loop]
+
+
+async def session(request: Request) -> AsyncIterator[Session]:
+    """A session per request; routes commit what they change, anything else is rolled back.
+
+    Async on purpose, and gated: at most :data:`~phenomvs.store.db.API_DB_CONCURRENCY` requests hold a session
+    at once (the others wait on the event loop), and the session is closed on the event loop, not in a worker
+    thread. A sync generator here deadlocked under 200 concurrent clients: every thread waited for a pooled
+    connection held by a request that itself waited for a thread to run its clean-up (see docs/reliability.md).
+    """
+    async with _gate(request):
+        factory: sessionmaker[Session] = request.app.state.sessions
+        db = factory()
+        try:
+            yield db
+        finally:
+            db.close()
 
 
 DB = Annotated[Session, Depends(session)]

@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import errno
 import logging
 from typing import Any
 
@@ -14,7 +15,7 @@ from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
-from sqlalchemy.exc import IntegrityError, OperationalError
+from sqlalchemy.exc import DataError, IntegrityError, OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from phenomvs.errors import CloudFormatError, EmptyCloudError, PhenoMVSError
@@ -88,6 +89,11 @@ def phenomvs_status(exc: PhenoMVSError) -> tuple[int, str]:
     return 422, getattr(exc, "code", "invalid_input")
 
 
+#: errno values of a full disk or quota (ENOSPC, EDQUOT) and of a file over the size limit of the process (EFBIG).
+_DISK_FULL = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
+_TOO_DEEP = "the request body is nested too deeply to read (JSON arrays or objects inside each other)"
+
+
 def _validation_message(errors: list[dict]) -> str:
     if any(e.get("type") == "json_invalid" for e in errors):
         return "the request body is not valid JSON"
@@ -115,6 +121,9 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        if exc.status_code == 400 and isinstance(exc.__cause__, RecursionError):
+            # FastAPI turns any body-parser failure into "There was an error parsing the body"; say which.
+            return error_response(400, "too_deep", _TOO_DEEP)
         message = exc.detail if isinstance(exc.detail, str) else "request failed"
         return error_response(exc.status_code, _HTTP_CODES.get(exc.status_code, "error"), message,
                               headers=getattr(exc, "headers", None))
@@ -124,17 +133,40 @@ def install(app: FastAPI) -> None:
         status, code = phenomvs_status(exc)
         return error_response(status, code, str(exc).split("\n", 1)[0])
 
+    @app.exception_handler(RecursionError)
+    async def _too_deep(request: Request, exc: RecursionError) -> JSONResponse:
+        # json.loads of ``[[[[...]]]]`` 100 000 deep in a route that parses its own upload (readings, yields).
+        return error_response(400, "too_deep", _TOO_DEEP)
+
     @app.exception_handler(IntegrityError)
     async def _integrity(request: Request, exc: IntegrityError) -> JSONResponse:
         log.info("integrity error: %s", " ".join(str(exc.orig).split())[:300])
         return error_response(409, "conflict", "this conflicts with an existing object (a name or code "
                               "already taken, or an object changed meanwhile)")
 
+    @app.exception_handler(DataError)
+    async def _out_of_range(request: Request, exc: DataError) -> JSONResponse:
+        # Postgres refuses a value its column cannot hold (an id past 2^31, a text past its length): bad input.
+        log.info("data error: %s", " ".join(str(exc.orig).split())[:300])
+        return error_response(422, "out_of_range", "a value is out of range (a number too large for an id or "
+                              "a count, or a text too long)")
+
     @app.exception_handler(OperationalError)
     async def _database_down(request: Request, exc: OperationalError) -> JSONResponse:
         log.error("database error: %s", " ".join(str(exc.orig).split())[:300])
         return error_response(503, "unavailable", "the database is unavailable; try again shortly",
                               headers={"Retry-After": "5"})
+
+    @app.exception_handler(OSError)
+    async def _storage_full(request: Request, exc: OSError) -> JSONResponse:
+        if exc.errno in _DISK_FULL:
+            # Uploads land in a staging folder that is removed on any error, so nothing of this one was kept.
+            log.error("storage full on %s %s: %s", request.method, request.url.path, exc.strerror)
+            return error_response(507, "insufficient_storage", "the server's storage has no space left; nothing "
+                                  "of this request was stored; try again later or tell the administrator",
+                                  headers={"Retry-After": "60"})
+        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        return error_response(500, "internal_error", "an internal error occurred; it has been logged")
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception) -> JSONResponse:

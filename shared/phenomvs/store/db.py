@@ -9,6 +9,14 @@ from pathlib import Path
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.orm import Session, sessionmaker
 
+#: Connections an engine keeps, and the extra ones it may open under load (SQLAlchemy's QueuePool).
+POOL_SIZE, POOL_OVERFLOW = 8, 24
+#: Requests the API lets hold a database session at once: below the pool's capacity (32), so a request thread
+#: never waits for a connection (at 200 concurrent clients the default pool of 15 deadlocked the threadpool:
+#: threads blocked on the pool while the connections' owners waited for a thread to finish), and below
+#: AnyIO's 40 worker threads. The rest wait on the event loop, which costs nothing.
+API_DB_CONCURRENCY = 24
+
 
 def make_engine(url: str) -> Engine:
     """An engine for ``url``; SQLite gets foreign keys on, WAL and a busy timeout (API and worker share it)."""
@@ -16,7 +24,8 @@ def make_engine(url: str) -> Engine:
         database = url.split("///", 1)[-1]
         if database and database != ":memory:":
             Path(database).parent.mkdir(parents=True, exist_ok=True)
-        engine = create_engine(url, connect_args={"timeout": 30, "check_same_thread": False})
+        engine = create_engine(url, connect_args={"timeout": 30, "check_same_thread": False}, pool_size=POOL_SIZE,
+                               max_overflow=POOL_OVERFLOW)
 
         @event.listens_for(engine, "connect")
         def _sqlite_pragmas(dbapi_connection, _record):  # noqa: ANN001 - DB-API objects
@@ -27,7 +36,7 @@ def make_engine(url: str) -> Engine:
             cursor.close()
 
         return engine
-    return create_engine(url, pool_pre_ping=True)
+    return create_engine(url, pool_pre_ping=True, pool_size=POOL_SIZE, max_overflow=POOL_OVERFLOW)
 
 
 def session_factory(engine: Engine) -> sessionmaker[Session]:

@@ -127,7 +127,8 @@ def check_image(path: Path, name: str, max_pixels: int) -> ImageInfo:
         raise UploadRejected(f"{name}: the image header claims more pixels than allowed "
                              f"({max_pixels} at most)", "image_too_large") from None
     except Exception as exc:  # noqa: BLE001 - Pillow raises many kinds for a bad header
-        raise UploadRejected(f"{name}: not a readable {fmt} image ({_one_line(exc)})", "corrupt_image") from None
+        raise UploadRejected(f"{name}: not a readable {fmt} image ({_one_line(exc, path, name)})",
+                             "corrupt_image") from None
     if width <= 0 or height <= 0:
         raise UploadRejected(f"{name}: the image has no pixels ({width} × {height})", "corrupt_image")
     if width * height > max_pixels:
@@ -145,7 +146,7 @@ def check_image(path: Path, name: str, max_pixels: int) -> ImageInfo:
                     image.draft("RGB", (max(1, width // 8), max(1, height // 8)))
                 image.load()
     except Exception as exc:  # noqa: BLE001 - truncated, bad CRC, bad Huffman table ...
-        raise UploadRejected(f"{name}: the {fmt} image is corrupt or truncated ({_one_line(exc)})",
+        raise UploadRejected(f"{name}: the {fmt} image is corrupt or truncated ({_one_line(exc, path, name)})",
                              "corrupt_image") from None
     return ImageInfo(fmt, width, height)
 
@@ -201,7 +202,8 @@ def extract_zip(source: Path, dest: Path, limits: ZipLimits, *, archive_name: st
     try:
         archive = zipfile.ZipFile(source)
     except (zipfile.BadZipFile, OSError, ValueError) as exc:
-        raise UploadRejected(f"{archive_name}: not a readable zip archive ({_one_line(exc)})", "corrupt_zip") from None
+        raise UploadRejected(f"{archive_name}: not a readable zip archive ({_one_line(exc, source, archive_name)})",
+                             "corrupt_zip") from None
     with archive:
         entries = []
         declared_total = 0
@@ -267,7 +269,7 @@ def extract_zip(source: Path, dest: Path, limits: ZipLimits, *, archive_name: st
             except (zipfile.BadZipFile, OSError, EOFError, ValueError, NotImplementedError) as exc:
                 # zipfile's own checks: a bad CRC, a size that does not match, an unknown compression method.
                 raise UploadRejected(f"{archive_name}: entry {info.filename!r} cannot be extracted "
-                                     f"({_one_line(exc)})", "corrupt_zip") from None
+                                     f"({_one_line(exc, target, name)})", "corrupt_zip") from None
             out.append(ExtractedFile(name, target))
         return out
 
@@ -306,6 +308,11 @@ def check_cloud(path: Path, name: str) -> CloudInfo:
     return CloudInfo(path.suffix.lower().lstrip("."), len(cloud), finite)
 
 
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split()) or type(exc).__name__
+def _one_line(exc: BaseException, path: Path | None = None, name: str = "") -> str:
+    """The exception's text on one line of at most 160 characters; the server-side ``path`` (Pillow and
+    zipfile put it in some messages) is replaced by the client's ``name`` first, so no message leaks it."""
+    text = str(exc)
+    if path is not None:
+        text = text.replace(str(path), name)
+    text = " ".join(text.split()) or type(exc).__name__
     return text if len(text) <= 160 else text[:157] + "..."

@@ -16,7 +16,7 @@ from phenomvs_api.errors import ApiError, responses
 from phenomvs_api.routers.captures import artifact_out
 from phenomvs_api.schemas import ArtifactOut, Page
 
-router = APIRouter(tags=["artifacts"], responses=responses(401, 404, 422))
+router = APIRouter(tags=["artifacts"], responses=responses(400, 401, 404, 422))
 _RANGE = re.compile(r"^bytes=(\d*)-(\d*)$")
 CHUNK = 1 << 16
 
@@ -73,8 +73,11 @@ def _file_chunks(path, start: int, length: int):
             yield chunk
 
 
-_DOWNLOAD = {**responses(416), 200: {"content": {"application/octet-stream": {}}, "description": "the whole file"},
-             206: {"description": "the requested byte range"}, 304: {"description": "not modified (If-None-Match)"}}
+# The file goes out as its own media type (image/jpeg, application/ply, application/json ...): any type.
+_ANY_FILE = {"*/*": {"schema": {"type": "string", "format": "binary"}}}
+_DOWNLOAD = {**responses(416), 200: {"content": _ANY_FILE, "description": "the whole file, as its own media type"},
+             206: {"content": _ANY_FILE, "description": "the requested byte range"},
+             304: {"description": "not modified (If-None-Match)"}}
 
 
 @router.get("/projects/{project_id}/artifacts/{artifact_id}/content", operation_id="download_artifact",

@@ -30,7 +30,7 @@ from phenomvs_api.errors import ApiError, responses
 from phenomvs_api.idempotency import created, idempotency, request_digest
 from phenomvs_api.schemas import Page, Utc
 
-router = APIRouter(prefix="/projects/{project_id}", tags=["environment"], responses=responses(401, 404, 422))
+router = APIRouter(prefix="/projects/{project_id}", tags=["environment"], responses=responses(400, 401, 404, 422))
 
 #: Raw bodies: the file name (and so the format) their Content-Type stands for.
 TABLE_TYPES = {"application/json": "upload.json", "text/csv": "upload.csv", "text/plain": "upload.csv",

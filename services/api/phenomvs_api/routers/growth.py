@@ -43,7 +43,7 @@ from phenomvs_api.routers.environment import (
 )
 from phenomvs_api.schemas import Page, Utc
 
-router = APIRouter(prefix="/projects/{project_id}", tags=["growth"], responses=responses(401, 404, 422))
+router = APIRouter(prefix="/projects/{project_id}", tags=["growth"], responses=responses(400, 401, 404, 422))
 
 TraitParam = Annotated[str, Query(max_length=64, description="a scalar trait key of TRAITS.md, e.g. plant_height")]
 ModelParam = Annotated[Literal["auto", "logistic", "gompertz"],

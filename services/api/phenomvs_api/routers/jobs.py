@@ -22,7 +22,7 @@ from phenomvs_api.errors import ApiError, responses
 from phenomvs_api.idempotency import created, idempotency, request_digest
 from phenomvs_api.schemas import JobCreate, JobOut, OptionsOut, Page, Rerun, StageOut
 
-router = APIRouter(tags=["jobs"], responses=responses(401, 404, 422))
+router = APIRouter(tags=["jobs"], responses=responses(400, 401, 404, 422))
 log = logging.getLogger("phenomvs.api")
 
 LOG_TAIL = 50

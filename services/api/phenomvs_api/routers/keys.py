@@ -14,7 +14,7 @@ from phenomvs_api.errors import responses
 from phenomvs_api.idempotency import created, idempotency, request_digest
 from phenomvs_api.schemas import KeyCreate, KeyCreated, KeyOut, Me, MembershipOut, Page, UserCreate, UserOut
 
-router = APIRouter(tags=["keys and users"], responses=responses(401, 422))
+router = APIRouter(tags=["keys and users"], responses=responses(400, 401, 422))
 
 
 @router.get("/me", summary="Who the key belongs to, the key itself and the caller's projects", response_model=Me)

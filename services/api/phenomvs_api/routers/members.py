@@ -11,7 +11,7 @@ from phenomvs_api.deps import DB, Admin, Paging, Viewer, paginate
 from phenomvs_api.errors import responses
 from phenomvs_api.schemas import MemberSet, MembershipOut, Page
 
-router = APIRouter(prefix="/projects/{project_id}/members", tags=["members"], responses=responses(401, 404, 422))
+router = APIRouter(prefix="/projects/{project_id}/members", tags=["members"], responses=responses(400, 401, 404, 422))
 
 
 def member_out(membership: Membership, user: User) -> MembershipOut:

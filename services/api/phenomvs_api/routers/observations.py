@@ -19,7 +19,7 @@ from phenomvs_api.deps import DB, Viewer, storage
 from phenomvs_api.errors import responses
 from phenomvs_api.schemas import SeriesOut
 
-router = APIRouter(tags=["results"], responses=responses(401, 404, 422))
+router = APIRouter(tags=["results"], responses=responses(400, 401, 404, 422))
 RESULT_NAMES = ("traits.json", "fruit.json")
 TraitParam = Annotated[list[str] | None, Query(description="trait key(s) of TRAITS.md, e.g. plant_height (repeat)",
                                                max_length=50)]

@@ -15,7 +15,7 @@ from phenomvs_api.idempotency import created, idempotency, request_digest
 from phenomvs_api.routers.captures import artifact_paths, delete_files
 from phenomvs_api.schemas import Page, PlantCreate, PlantOut, PlantUpdate
 
-router = APIRouter(prefix="/projects/{project_id}/plants", tags=["plants"], responses=responses(401, 404, 422))
+router = APIRouter(prefix="/projects/{project_id}/plants", tags=["plants"], responses=responses(400, 401, 404, 422))
 MAX_METADATA_BYTES = 16_384
 
 

@@ -12,7 +12,7 @@ from phenomvs_api.errors import responses
 from phenomvs_api.idempotency import created, idempotency, request_digest
 from phenomvs_api.schemas import Page, ProjectCreate, ProjectOut, ProjectUpdate
 
-router = APIRouter(prefix="/projects", tags=["projects"], responses=responses(401, 404, 422))
+router = APIRouter(prefix="/projects", tags=["projects"], responses=responses(400, 401, 404, 422))
 
 
 def project_out(project: Project, role: Role | None) -> ProjectOut:

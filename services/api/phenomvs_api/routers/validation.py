@@ -45,7 +45,7 @@ from phenomvs_api.routers.environment import (
 )
 from phenomvs_api.schemas import ArtifactOut, Utc
 
-router = APIRouter(prefix="/projects/{project_id}", tags=["validation"], responses=responses(401, 404, 422))
+router = APIRouter(prefix="/projects/{project_id}", tags=["validation"], responses=responses(400, 401, 404, 422))
 
 REFERENCE_KIND = "reference"
 #: The capture's cloud a reference is compared with: the traits stage's isolated, gravity-aligned plant.
