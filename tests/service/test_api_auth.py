@@ -7,6 +7,7 @@ the least role in the route's project. Another project's objects answer 404, as 
 
 from __future__ import annotations
 
+import hashlib
 import json
 
 import pytest
@@ -54,9 +55,22 @@ RULES = {
     ("DELETE", f"{P}/validation/manual/uploads/{{upload_id}}"): "member",
     ("POST", f"{P}/captures/{{capture_id}}/reference"): "member",
     ("GET", f"{P}/captures/{{capture_id}}/reference/report"): "viewer",
+    # resumable chunked uploads
+    ("POST", f"{P}/captures/{{capture_id}}/uploads"): "member", ("GET", f"{P}/uploads/{{chunked_id}}"): "viewer",
+    ("PUT", f"{P}/uploads/{{chunked_id}}/files/{{file_index}}/parts/{{part_number}}"): "member",
+    ("POST", f"{P}/uploads/{{chunked_id}}/commit"): "member", ("DELETE", f"{P}/uploads/{{chunked_id}}"): "member",
+    # live progress (server-sent events; the matrix reads them with ?timeout=0.1 so they end)
+    ("GET", f"{P}/events"): "viewer", ("GET", f"{P}/jobs/{{job_id}}/events"): "viewer",
+    # webhooks (admins: they hold the secrets)
+    ("POST", f"{P}/webhooks"): "admin", ("GET", f"{P}/webhooks"): "admin",
+    ("GET", f"{P}/webhooks/{{webhook_id}}"): "admin", ("DELETE", f"{P}/webhooks/{{webhook_id}}"): "admin",
+    ("GET", f"{P}/webhooks/{{webhook_id}}/deliveries"): "admin",
+    # BrAPI v2: any valid key; the answers hold only the caller's projects (tested in test_brapi.py)
+    **{("GET", f"/brapi/v2/{call}"): "user" for call in ("serverinfo", "observationunits", "variables",
+                                                          "observations", "observations/table")},
 }
 RANK = {"viewer": 1, "member": 2, "admin": 3}
-OBJECT_PARAMS = ("plant_id", "capture_id", "job_id", "artifact_id", "upload_id")
+OBJECT_PARAMS = ("plant_id", "capture_id", "job_id", "artifact_id", "upload_id", "chunked_id", "webhook_id")
 LAYOUT = {"rows": 2, "columns": 2, "row_spacing": 1, "plant_spacing": 0.5}
 READINGS = b"timestamp,sensor,row,column,temperature[\xc2\xb0C]\n2026-05-01T12:00:00Z,s1,1,1,24.5\n"
 
@@ -101,32 +115,44 @@ def _world(client, accounts, sessions, settings, name: str) -> dict:
     readings = client.post(f"{API}/projects/{project}/environment/readings", content=READINGS, headers={
         **h, "Content-Type": "text/csv"})
     assert readings.status_code == 201, readings.text
+    data = jpeg()
+    chunked = client.post(f"{API}/projects/{project}/captures/{photos}/uploads", headers=h, json={
+        "files": [{"name": "b.jpg", "size": len(data), "sha256": hashlib.sha256(data).hexdigest()}]})
+    assert chunked.status_code == 201, chunked.text
+    webhook = client.post(f"{API}/projects/{project}/webhooks", headers=h, json={"url": "http://127.0.0.1:9/x"})
+    assert webhook.status_code == 201, webhook.text
     roles = {"admin": admin}
     for role in ("viewer", "member"):
         roles[role] = accounts.user(project_id=project, role=role)
     return {"project_id": project, "plant_id": plant, "capture_id": photos, "cloud_id": cloud, "job_id": job,
-            "artifact_id": upload, "upload_id": readings.json()["id"], "user_id": roles["viewer"].user_id,
+            "artifact_id": upload, "upload_id": readings.json()["id"], "chunked_id": chunked.json()["id"],
+            "webhook_id": webhook.json()["id"],            "user_id": roles["viewer"].user_id,
             "roles": roles}
 
 
 def _url(path: str, world: dict, other: dict | None = None) -> str:
     """The route's URL with ``world``'s ids; object ids from ``other`` where given (a foreign object)."""
-    ids = {k: world[k] for k in ("project_id", "plant_id", "job_id", "artifact_id", "upload_id", "user_id")}
+    ids = {k: world[k] for k in ("project_id", "plant_id", "job_id", "artifact_id", "upload_id", "chunked_id",
+                                 "webhook_id", "user_id")}
     ids["capture_id"] = world["cloud_id"] if path.endswith("/cloud") else world["capture_id"]
     if other is not None:
         for name in OBJECT_PARAMS:
             ids[name] = other["cloud_id"] if name == "capture_id" and path.endswith("/cloud") else other[name]
-    ids["key_id"] = 1
+    ids["key_id"], ids["file_index"], ids["part_number"] = 1, 0, 1
     return path.format(**ids)
 
 
 #: Valid bodies, for the calls that must get past validation to reach the object look-up.
 VALID = {("PATCH", f"{P}/plants/{{plant_id}}"): {"cultivar": "Ailsa Craig"},
-         ("POST", f"{P}/jobs/{{job_id}}/rerun"): {"from_stage": "traits"}}
+         ("POST", f"{P}/jobs/{{job_id}}/rerun"): {"from_stage": "traits"},
+         ("POST", f"{P}/captures/{{capture_id}}/uploads"): {"files": [{"name": "c.jpg", "size": 10,
+                                                                      "sha256": "0" * 64}]}}
 
 
 def _call(client, method: str, url: str, headers: dict, body: dict | None = None):
     # Bodies that are invalid on purpose: a route that lets the caller through answers 422, changing nothing.
+    if url.endswith("/events"):
+        url += "?timeout=0.1"
     if body is not None:
         return client.request(method, url, json=body, headers=headers)
     if method in ("POST", "PUT", "PATCH"):

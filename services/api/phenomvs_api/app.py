@@ -3,7 +3,8 @@ except ``/healthz``, ``/readyz`` and ``/metrics`` (and the OpenAPI docs)."""
 
 from __future__ import annotations
 
-from contextlib import asynccontextmanager
+import asyncio
+from contextlib import asynccontextmanager, suppress
 
 from fastapi import APIRouter, FastAPI
 from prometheus_client import CollectorRegistry
@@ -15,8 +16,10 @@ from phenomvs_api import errors
 from phenomvs_api.limits import BodyLimit
 from phenomvs_api.routers import (
     artifacts,
+    brapi,
     captures,
     environment,
+    events,
     growth,
     health,
     jobs,
@@ -26,7 +29,9 @@ from phenomvs_api.routers import (
     observations,
     plants,
     projects,
+    uploads,
     validation,
+    webhooks,
 )
 
 API_PREFIX = "/api/v1"
@@ -50,9 +55,17 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         engine = make_engine(settings.database_url)
         app.state.engine = engine
         app.state.sessions = session_factory(engine)
+        # Background work of the API process: webhook deliveries, and the sweep of stale chunked uploads.
+        background = [asyncio.create_task(uploads.sweeper_task(app))]
+        if webhooks.poll_seconds(app) > 0:
+            background.append(asyncio.create_task(webhooks.dispatcher_task(app)))
         try:
             yield
         finally:
+            for task in background:
+                task.cancel()
+                with suppress(asyncio.CancelledError):
+                    await task
             engine.dispose()
 
     app = FastAPI(title="PhenoMVS", version="1", description=DESCRIPTION, lifespan=lifespan,
@@ -69,8 +82,9 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     api = APIRouter(prefix=API_PREFIX)
     api.include_router(health.router)
     for module in (keys, projects, members, plants, captures, jobs, artifacts, observations, environment, growth,
-                   validation):
+                   validation, uploads, events, webhooks):
         api.include_router(module.router)
     app.include_router(api)
+    app.include_router(brapi.router)
     app.add_middleware(BodyLimit)
     return app
