@@ -148,3 +148,17 @@ def test_cancel_stops_before_any_work(tmp_path):
     with pytest.raises(Cancelled):
         reconstruct(photos, tmp_path / "out", should_cancel=lambda: True)
     assert not (tmp_path / "out" / "intake").exists()
+
+
+def test_the_cancel_watch_raises_only_once_cancelation_is_asked_for():
+    from phenomvs.reconstruct.progress import Cancelled, CancelWatch
+
+    asked = {"stop": False}
+    watch = CancelWatch(lambda: asked["stop"])
+    watch.check()  # nothing asked: the run goes on
+    watch.token.cancel()  # pycolmap's own token (a long C++ call noticed it first)
+    with pytest.raises(Cancelled):
+        watch.check()
+    asked["stop"] = True
+    with pytest.raises(Cancelled):
+        CancelWatch(lambda: asked["stop"]).check()

@@ -120,7 +120,7 @@ class CancelWatch:
 
     def check(self) -> None:
         """Raise :class:`Cancelled` when the caller asked to stop."""
-        if self.should_cancel is not None and (self.should_cancel() or self.token.is_cancelled()):
+        if self.should_cancel is not None and (self.should_cancel() or self.token.is_cancelled):
             raise Cancelled("reconstruction cancelled")
 
 
