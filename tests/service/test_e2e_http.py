@@ -6,6 +6,7 @@ Run on the embedded defaults (SQLite, kombu's SQLAlchemy broker, local storage) 
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
@@ -144,3 +145,49 @@ def test_a_twin_cloud_goes_from_upload_to_traits_over_http(service, tmp_path):
     ply = next(a for a in items if a["name"] == "plant.ply")
     part = api.get(f"/projects/{project}/artifacts/{ply['id']}/content", headers={"Range": "bytes=0-9"})
     assert part.status_code == 206 and part.content == b"ply\nformat"
+
+    # The API's and the worker's JSON log lines both carry the job id.
+    lines = [json.loads(line) for line in (tmp_path / "serve.log").read_text().splitlines() if line.startswith("{")]
+    loggers = {line["logger"] for line in lines if line.get("job_id") == job_id}
+    assert {"phenomvs.api.access", "phenomvs.worker"} <= loggers
+
+
+@pytest.mark.parametrize("backend", ["postgres-redis"], indirect=True)
+def test_a_twin_photo_capture_goes_from_upload_to_traits_over_http(service, tmp_path):
+    """The photo path: 30 rendered photos in two rings, uploaded in one request, reconstructed and measured."""
+    from phenomvs.synth.photos import CaptureSpec, render_capture
+
+    url, key = service
+    api = httpx.Client(base_url=f"{url}/api/v1", headers={"Authorization": f"Bearer {key}"}, timeout=60)
+    twin = make_twin(4, 1, n_points=20_000)
+    render_capture(twin, tmp_path / "capture", CaptureSpec(n_photos=30, width=640, ring_count=2, marker_size=0.08))
+    floor_z = json.loads((tmp_path / "capture" / "cameras.json").read_text())["floor_z"]
+    images = sorted((tmp_path / "capture" / "images").rglob("*.jpg"))
+
+    project = api.post("/projects", json={"name": "photos"}).json()["id"]
+    plant = api.post(f"/projects/{project}/plants", json={"code": "1-1"}).json()["id"]
+    capture = api.post(f"/projects/{project}/captures", json={
+        "plant_id": plant, "captured_at": "2026-05-01T09:00:00Z", "source": "photos"}).json()["id"]
+    files = [("files", (f"{path.parent.name}/{path.name}", path.read_bytes(), "image/jpeg")) for path in images]
+    upload = api.post(f"/projects/{project}/captures/{capture}/photos", files=files)
+    assert upload.status_code == 201, upload.text
+    assert len(upload.json()["added"]) == 30
+    options = {"reconstruct": {"working_size": 640, "dense_size": 640, "marker_size_mm": 80,
+                               "marker_height_mm": floor_z * 1000}}
+    created = api.post(f"/projects/{project}/jobs", json={"capture_id": capture, "options": options})
+    assert created.status_code == 202, created.text
+    job_id = created.json()["id"]
+    assert [stage["name"] for stage in created.json()["stages"]] == ["reconstruct", "traits"]
+
+    deadline = time.monotonic() + 900
+    while time.monotonic() < deadline:
+        job = api.get(f"/projects/{project}/jobs/{job_id}").json()
+        if job["state"] in ("succeeded", "failed", "canceled"):
+            break
+        time.sleep(2)
+    assert job["state"] == "succeeded", (job["error"], job["log"][-5:])
+    traits = api.get(f"/projects/{project}/jobs/{job_id}/traits").json()
+    for name in ("plant_height", "plant_width", "plant_depth"):
+        assert traits[name] == pytest.approx(twin.truth[name], rel=0.05), name
+    names = {a["name"] for a in api.get(f"/projects/{project}/jobs/{job_id}/artifacts").json()["items"]}
+    assert {"cloud.ply", "report.json", "traits.json", "plant.ply"} <= names

@@ -4,15 +4,18 @@ except ``/healthz``, ``/readyz`` and ``/metrics`` (and the OpenAPI docs)."""
 from __future__ import annotations
 
 import asyncio
+import os
 from contextlib import asynccontextmanager, suppress
 
 from fastapi import APIRouter, FastAPI
 from prometheus_client import CollectorRegistry
 
+from phenomvs.store import jsonlog
 from phenomvs.store.db import make_engine, session_factory
 from phenomvs.store.settings import ServiceSettings
 from phenomvs.store.storage import LocalStorage
 from phenomvs_api import errors
+from phenomvs_api.access_log import AccessLog
 from phenomvs_api.limits import BodyLimit
 from phenomvs_api.routers import (
     artifacts,
@@ -87,4 +90,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     app.include_router(api)
     app.include_router(brapi.router)
     app.add_middleware(BodyLimit)
+    app.add_middleware(AccessLog)
+    if os.environ.get("PHENOMVS_JSON_LOGS") == "1":  # set by `phenomvs serve`; tests keep Python's logging
+        jsonlog.configure()
     return app

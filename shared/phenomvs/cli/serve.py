@@ -40,7 +40,8 @@ def run_serve(args: argparse.Namespace) -> int:
         admin_key = ensure_admin(session)
 
     url = f"http://{args.host}:{args.port}"
-    environment = {**os.environ, "PHENOMVS_STATE_DIR": str(settings.state_dir), "PHENOMVS_API_URL": url}
+    environment = {**os.environ, "PHENOMVS_STATE_DIR": str(settings.state_dir), "PHENOMVS_API_URL": url,
+                   "PHENOMVS_JSON_LOGS": "1"}
     processes = [subprocess.Popen([sys.executable, "-m", "uvicorn", "phenomvs_api.app:create_app", "--factory",
                                    "--host", args.host, "--port", str(args.port), "--log-level", "warning"],
                                   env=environment)]
