@@ -63,9 +63,16 @@ def growth_png(obs: Observations, trait: str, fits: dict[str, GrowthFit] | None 
         axis.set_xlabel("days since the first capture")
         axis.set_ylabel(f"{trait} ({unit})")
         axis.legend(fontsize=7)
+    return png_bytes(figure, path, dpi=100)
+
+
+def png_bytes(figure, path: str | Path | None = None, dpi: int = 100) -> bytes:
+    """A finished matplotlib figure as PNG bytes, also written to ``path`` when given; the figure is closed."""
+    import matplotlib.pyplot as plt
+
     figure.tight_layout()
     buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=100)
+    figure.savefig(buffer, format="png", dpi=dpi)
     plt.close(figure)
     data = buffer.getvalue()
     if path is not None:

@@ -9,13 +9,13 @@ colour bar with the unit.
 
 from __future__ import annotations
 
-import io
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from phenomvs.errors import PhenoMVSError
+from phenomvs.growth.figures import png_bytes
 from phenomvs.growth.interpolate import interpolate, leave_one_out
 from phenomvs.growth.layout import Layout
 from phenomvs.growth.readings import Readings, SensorValues
@@ -161,12 +161,4 @@ def map_png(env: EnvironmentMap, layout: Layout, path: str | Path | None = None,
                    f"{iso_time(s.end)[:10]} ({env.method}{score})", fontsize=9)
     axis.legend(loc="upper left", bbox_to_anchor=(0.0, -0.08 * 8.0 / height - 0.04), ncol=6, fontsize=7,
                 frameon=False)
-    figure.tight_layout()
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=110)
-    plt.close(figure)
-    data = buffer.getvalue()
-    if path is not None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_bytes(data)
-    return data
+    return png_bytes(figure, path, dpi=110)

@@ -15,13 +15,13 @@ F-score at 5 and 10 mm (:func:`phenomvs.evaluate.cloud_distances`).
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
 
 from phenomvs.errors import PhenoMVSError
 from phenomvs.evaluate import cloud_distances, trait_stats
+from phenomvs.growth.figures import png_bytes
 from phenomvs.growth.observations import OBSERVABLE, Observations
 from phenomvs.growth.tables import iso_time
 
@@ -141,15 +141,7 @@ def scatter_png(report: dict, path: str | Path | None = None) -> bytes:
         axis.legend(fontsize=7, loc="upper left")
     for axis in axes.ravel()[len(traits):]:
         axis.axis("off")
-    figure.tight_layout()
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=100)
-    plt.close(figure)
-    data = buffer.getvalue()
-    if path is not None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_bytes(data)
-    return data
+    return png_bytes(figure, path, dpi=100)
 
 
 def validate_cloud(reference, cloud, transform: np.ndarray | None = None, pairs: np.ndarray | None = None,

@@ -170,6 +170,36 @@ async def receive_table(request: Request) -> tuple[str, bytes, str]:
         store.delete_prefix(key)
 
 
+async def import_plant_table(request: Request, access, db, parse, store, timezone: str | None):
+    """A table of per-plant records (yields, manual measurements): received, every row checked (plants must
+    be the project's), then stored whole, or refused with every bad row; an ``Idempotency-Key`` replays.
+
+    ``parse(source, name)`` reads the records; ``store(db, project_id, records, name, count, user_id)``
+    stores them and returns the upload row.
+    """
+    idem = idempotency(request, db, access.user.id)
+    name, data, sha = await receive_table(request)
+
+    def parse_and_store():
+        if (replay := idem.replay(request_digest(request, f"sha256:{sha} timezone={timezone}"))) is not None:
+            return replay
+        codes = growth_store.plant_ids_by_code(db, access.project.id)
+        try:
+            records = growth_store.check_plants(lambda source: parse(source, name), data, codes, name)
+        except UploadError as exc:
+            raise rows_error(exc) from None
+        upload = store(db, access.project.id, records, name, record_count(data, name), access.user.id)
+        answer = created(201, GrowthUploadOut.model_validate(upload), idem)
+        db.commit()
+        return answer
+
+    try:
+        return await run_in_threadpool(parse_and_store)
+    except BaseException:
+        await run_in_threadpool(db.rollback)
+        raise
+
+
 def rows_error(exc: UploadError) -> ApiError:
     """The 422 of a refused table: every bad record as ``detail.problems`` ``[{row, reason}]``."""
     return ApiError(422, "invalid_rows", str(exc), detail=exc.as_dict())

@@ -9,14 +9,12 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Request, Response
-from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy import select
 
 from phenomvs.errors import PhenoMVSError
 from phenomvs.growth.observations import OBSERVABLE
-from phenomvs.growth.tables import UploadError
 from phenomvs.report import to_jsonable
 from phenomvs.store import growth_store
 from phenomvs.store.access import get_in_project
@@ -24,7 +22,6 @@ from phenomvs.store.growth_models import YieldRecord
 from phenomvs.store.models import Plant
 from phenomvs_api.deps import DB, Member, Paging, Viewer, paginate
 from phenomvs_api.errors import responses
-from phenomvs_api.idempotency import created, idempotency, request_digest
 from phenomvs_api.routers.environment import (
     PNG,
     FormatParam,
@@ -34,11 +31,9 @@ from phenomvs_api.routers.environment import (
     ToParam,
     delete_growth_upload,
     environment_maps,
+    import_plant_table,
     map_options,
     png_response,
-    receive_table,
-    record_count,
-    rows_error,
     table_upload_spec,
 )
 from phenomvs_api.schemas import Page, Utc
@@ -167,29 +162,9 @@ async def upload_yields(request: Request, access: Member, db: DB,
                         timezone: Annotated[str | None, Query(max_length=64)] = None):
     from phenomvs.growth import parse_yield
 
-    idem = idempotency(request, db, access.user.id)
-    name, data, sha = await receive_table(request)
-
-    def parse_and_store():
-        if (replay := idem.replay(request_digest(request, f"sha256:{sha} timezone={timezone}"))) is not None:
-            return replay
-        codes = growth_store.plant_ids_by_code(db, access.project.id)
-        try:
-            yields = growth_store.check_plants(lambda s: parse_yield(s, timezone=timezone, name=name), data,
-                                               codes, name)
-        except UploadError as exc:
-            raise rows_error(exc) from None
-        upload = growth_store.store_yields(db, access.project.id, yields, name, record_count(data, name),
-                                           access.user.id)
-        answer = created(201, GrowthUploadOut.model_validate(upload), idem)
-        db.commit()
-        return answer
-
-    try:
-        return await run_in_threadpool(parse_and_store)
-    except BaseException:
-        await run_in_threadpool(db.rollback)
-        raise
+    return await import_plant_table(request, access, db,
+                                    lambda source, name: parse_yield(source, timezone=timezone, name=name),
+                                    growth_store.store_yields, timezone)
 
 
 @router.delete("/yields/uploads/{upload_id}", status_code=204, responses=responses(403),

@@ -20,7 +20,6 @@ from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 
 from phenomvs.errors import PhenoMVSError
-from phenomvs.growth.tables import UploadError
 from phenomvs.report import to_jsonable
 from phenomvs.store import growth_store
 from phenomvs.store.access import Conflict, NotFound, get_in_project
@@ -37,10 +36,8 @@ from phenomvs_api.routers.environment import (
     FormatParam,
     GrowthUploadOut,
     delete_growth_upload,
+    import_plant_table,
     png_response,
-    receive_table,
-    record_count,
-    rows_error,
     table_upload_spec,
 )
 from phenomvs_api.schemas import ArtifactOut, Utc
@@ -88,29 +85,9 @@ async def upload_manual(request: Request, access: Member, db: DB,
                         timezone: Annotated[str | None, Query(max_length=64)] = None):
     from phenomvs.growth import parse_observations
 
-    idem = idempotency(request, db, access.user.id)
-    name, data, sha = await receive_table(request)
-
-    def parse_and_store():
-        if (replay := idem.replay(request_digest(request, f"sha256:{sha} timezone={timezone}"))) is not None:
-            return replay
-        codes = growth_store.plant_ids_by_code(db, access.project.id)
-        try:
-            manual = growth_store.check_plants(lambda s: parse_observations(s, timezone=timezone, name=name), data,
-                                               codes, name)
-        except UploadError as exc:
-            raise rows_error(exc) from None
-        upload = growth_store.store_manual(db, access.project.id, manual, name, record_count(data, name),
-                                           access.user.id)
-        answer = created(201, GrowthUploadOut.model_validate(upload), idem)
-        db.commit()
-        return answer
-
-    try:
-        return await run_in_threadpool(parse_and_store)
-    except BaseException:
-        await run_in_threadpool(db.rollback)
-        raise
+    return await import_plant_table(request, access, db,
+                                    lambda source, name: parse_observations(source, timezone=timezone, name=name),
+                                    growth_store.store_manual, timezone)
 
 
 @router.delete("/validation/manual/uploads/{upload_id}", status_code=204, responses=responses(403),
