@@ -206,6 +206,29 @@ def test_a_fruit_job_measures_its_two_captures_and_stores_the_fruit_traits(tmp_p
     assert values["fruit_volume"] == pytest.approx(fruit.truth["fruit_volume"], rel=0.05)
 
 
+def test_a_running_stage_stops_when_its_job_is_canceled_and_stores_nothing(tmp_path):
+    import threading
+
+    settings = _settings(tmp_path, f"sqlite:///{tmp_path / 'db.sqlite'}")
+    _schema(settings.database_url)
+    job_id = _cloud_job(settings, make_twin(stage=6, seed=3, n_points=300_000).cloud)
+    runner = Runner(settings, worker="test")
+    outcome = {}
+    thread = threading.Thread(target=lambda: outcome.update(run=runner.run(job_id, "traits")))
+    thread.start()
+    _wait(settings, job_id, lambda j: j.state == JobState.running, 60, "the stage to start")
+    with transaction(runner.sessions) as session:
+        session.get(Job, job_id).cancel_requested = True
+    thread.join(timeout=120)
+    assert not thread.is_alive()
+    job = _job(settings, job_id)
+    assert outcome["run"].claim is jobs.Claim.canceled and job.state == JobState.canceled
+    assert job.finished_at is not None and job.stage_progress.get("traits", 0) < 100
+    assert _observations(settings, job_id) == []
+    workdir = runner.storage.root / f"projects/{job.project_id}/jobs/{job_id}"
+    assert not (workdir / "traits").exists() and not list(workdir.glob(".traits.partial-*"))
+
+
 def test_a_bad_cloud_fails_the_job_with_an_actionable_error(tmp_path):
     import numpy as np
 
