@@ -19,6 +19,15 @@ from phenomvs.skeleton.graph import knn_graph
 FLOATER_ISOTROPY = 0.2
 #: ... and smaller than this (m, standard deviation along its longest direction): a floater.
 FLOATER_SIZE = 0.012
+#: A leafy region smaller than this in every direction (m) is a fragment of a leaf, not a leaf.
+FRAGMENT_SIZE = 0.01
+#: How far past the top of the tube the youngest leaves' petioles may join the stem, m.
+APEX_REACH = 0.025
+#: Gap in azimuth (degrees) round the stem, or in height (m), that parts two petioles' contacts.
+SPLIT_AZIMUTH = 60.0
+SPLIT_HEIGHT = 0.008
+#: Fewest contact points on each side of such a gap.
+SPLIT_MIN_SEEDS = 4
 
 
 @dataclass(frozen=True)
@@ -137,6 +146,7 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
     noise = leafy & np.isin(region, floating)
     label[noise] = int(Organ.BACKGROUND)
     leafy &= ~noise
+    region = _join_fragments(q, region, leafy)
     ped = (region >= 0) & truss[np.maximum(region, 0)] & ~is_fruit
     label[ped] = int(Organ.PEDUNCLE if options.keep_peduncle else Organ.STEM)
     label[is_fruit] = int(Organ.FRUIT)
@@ -168,9 +178,11 @@ def _branches(q, graph, stem, axis, radius, vox, options):
     region = np.full(m, -1, dtype=np.int64)
     if not len(rest):
         return region, np.zeros(0), np.zeros((0, 3))
-    atree = cKDTree(axis)
-    d_ax, near_ax = atree.query(q[rest])
-    touch = d_ax < radius[near_ax] * 1.35 + 3.0 * max(vox, options.noise)
+    # The youngest leaves unfold from the apex above the last tube-like slice: carry the axis on
+    # past its top so that their petioles touch it too and make insertions of their own.
+    reach_axis, reach_radius = _apex_extension(axis, radius)
+    d_ax, near_ax = cKDTree(reach_axis).query(q[rest])
+    touch = d_ax < reach_radius[near_ax] * 1.35 + 3.0 * max(vox, options.noise)
     sub = graph[rest][:, rest].tocsr()
     seeds = np.flatnonzero(touch)
     if not len(seeds):
@@ -178,6 +190,9 @@ def _branches(q, graph, stem, axis, radius, vox, options):
     # insertion clusters: seeds joined within the seed set
     ss = sub[seeds][:, seeds]
     nc, cl = connected_components(ss, directed=False)
+    # two petioles whose contacts run together round the stem are two insertions
+    cl, _ = _split_insertions(q[rest][seeds] - reach_axis[near_ax[seeds]], cl)
+    nc = int(cl.max()) + 1
     # one cluster = one insertion; clusters too small are noise
     dist, _, src = dijkstra(sub, directed=False, indices=seeds, min_only=True, return_predecessors=True)
     reach = np.isfinite(dist)
@@ -243,6 +258,74 @@ def _branches(q, graph, stem, axis, radius, vox, options):
     return region, ins[:, 2], ins
 
 
+def _split_insertions(offsets: np.ndarray, cluster: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Split contact clusters that are two petioles: new cluster ids (S,) and each new cluster's origin.
+
+    The origin of a new cluster is its original cluster id ``c``, or ``-1 - c``
+    where it is one side of a split ``c``.
+
+    ``offsets`` (S, 3) are the seeds' offsets from their nearest axis point,
+    m; ``cluster`` (S,) their contact cluster. One petiole touches the stem on
+    one side, within an unbroken arc of azimuths and an unbroken run of
+    heights; two leaves whose contacts run together at the apex (or at close
+    nodes) show a gap of at least SPLIT_AZIMUTH degrees between two arcs of
+    azimuth, or SPLIT_HEIGHT metres between two runs of height. Each side of
+    the gap must hold SPLIT_MIN_SEEDS seeds.
+    """
+    out = np.empty(len(cluster), dtype=np.int64)
+    parent: list[int] = []
+    azimuth = np.degrees(np.arctan2(offsets[:, 1], offsets[:, 0])) % 360.0
+    height = offsets[:, 2]
+    for c in np.unique(cluster):
+        mem = np.flatnonzero(cluster == c)
+        part = _two_runs(azimuth[mem], height[mem])
+        for side in np.unique(part):
+            out[mem[part == side]] = len(parent)
+            parent.append(int(c) if len(np.unique(part)) == 1 else -1 - int(c))
+    return out, np.asarray(parent, dtype=np.int64)
+
+
+def _two_runs(azimuth: np.ndarray, height: np.ndarray) -> np.ndarray:
+    """Side (K,) 0/1 of each seed: 1 for the seeds beyond a gap in azimuth (degrees) or height (m), else all 0."""
+    k = len(azimuth)
+    side = np.zeros(k, dtype=np.int64)
+    if k < 2 * SPLIT_MIN_SEEDS:
+        return side
+    order = np.argsort(azimuth)
+    a = azimuth[order]
+    gaps = np.diff(np.r_[a, a[0] + 360.0])  # gap after each sorted seed, the last one wrapping round
+    two = np.argsort(gaps)[-2:]
+    if gaps[two].min() >= SPLIT_AZIMUTH:
+        lo, hi = np.sort(two)
+        inner = order[lo + 1 : hi + 1]
+        if SPLIT_MIN_SEEDS <= len(inner) <= k - SPLIT_MIN_SEEDS:
+            side[inner] = 1
+            return side
+    order = np.argsort(height)
+    gaps = np.diff(height[order])
+    j = int(np.argmax(gaps))
+    if gaps[j] >= SPLIT_HEIGHT and SPLIT_MIN_SEEDS <= j + 1 <= k - SPLIT_MIN_SEEDS:
+        side[order[j + 1 :]] = 1
+    return side
+
+
+def _apex_extension(axis: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The stem axis (Q + E, 3) carried on APEX_REACH metres past its top along its last tangent, and its radius.
+
+    The extension keeps the top slice's radius; its step is the axis' own.
+    """
+    if len(axis) < 3:
+        return axis, radius
+    step = float(np.median(np.linalg.norm(np.diff(axis, axis=0), axis=1)))
+    back = axis[-1] - axis[max(0, len(axis) - 1 - max(2, int(round(0.01 / max(step, 1e-6)))))]
+    norm = float(np.linalg.norm(back))
+    if step <= 0 or norm <= 0:
+        return axis, radius
+    k = int(np.ceil(APEX_REACH / step))
+    ext = axis[-1] + np.outer(np.arange(1, k + 1) * step, back / norm)
+    return np.vstack([axis, ext]), np.r_[radius, np.full(k, radius[-1])]
+
+
 def _insertions(region: np.ndarray, seeds: np.ndarray, points: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Seed count (n,) of each region and the median (n, 3) of its seeds: where it joins the stem.
 
@@ -257,6 +340,32 @@ def _insertions(region: np.ndarray, seeds: np.ndarray, points: np.ndarray, n: in
     for r in np.flatnonzero(count > 0):
         out[r] = np.median(points[seeds[order[starts[r] : starts[r + 1]]]], axis=0)
     return count, out
+
+
+def _join_fragments(q: np.ndarray, region: np.ndarray, leafy: np.ndarray) -> np.ndarray:
+    """Region ids (M,) with leaf fragments joined to the leaf nearest them.
+
+    A piece cut off a blade by a hole in the reconstruction can still touch
+    the stem and so make a region of its own; but even the youngest leaf,
+    with its petiole, is longer than FRAGMENT_SIZE, while such a piece is a
+    few millimetres across. Each leafy region whose largest extent is under
+    FRAGMENT_SIZE takes the region of the nearest point of a larger leaf.
+    """
+    ids = np.unique(region[leafy])
+    if len(ids) < 2:
+        return region
+    small = [r for r in ids if np.ptp(q[leafy & (region == r)], axis=0).max() < FRAGMENT_SIZE]
+    if not small or len(small) == len(ids):
+        return region
+    big = leafy & ~np.isin(region, small)
+    tree = cKDTree(q[big])
+    big_region = region[big]
+    out = region.copy()
+    for r in small:
+        mem = leafy & (region == r)
+        _, j = tree.query(q[mem])
+        out[mem] = np.bincount(big_region[j]).argmax()
+    return out
 
 
 def _floaters(q: np.ndarray, region: np.ndarray, candidates: np.ndarray, options: SegmentOptions) -> np.ndarray:

@@ -5,7 +5,8 @@
     leaves["leaves"][0]["length"], leaves["total_leaf_area"], leaves["phyllotaxy_angles"]
 
 Length follows the leaf's own curve skeleton, rooted where the petiole
-leaves the stem, to the farthest tip. Width is the second-largest side of
+leaves the stem, to the farthest tip, and ends on the tip's own farthest
+point (a skeleton end is a band centroid, centimetres short of it). Width is the second-largest side of
 the oriented box of all the leaf's points. Area is the blades' one-sided
 area: the thin petiole and rachis are dropped (their neighbourhoods are
 linear, not planar), the rest is cut into patches of a few centimetres,
@@ -162,7 +163,16 @@ def _leaf_curve(pts: np.ndarray, exit_point: np.ndarray, u: np.ndarray) -> np.nd
     # Drop skeleton nodes that lie behind the exit point (inside the stem), then start at the exit point.
     ahead = (curve - exit_point) @ u > 0.0
     first = int(np.argmax(ahead)) if ahead.any() else len(curve) - 1
-    return np.vstack([exit_point, curve[first:]])
+    # The tip node is the centroid of the last band, short of the leaflet's very tip: end the curve
+    # at the farthest of that band's points (those nearest the tip node), when it lies beyond.
+    _, owner = cKDTree(sk.nodes).query(pts)
+    band = pts[owner == tip]
+    tail = []
+    if len(band):
+        far = band[int(np.argmax(np.linalg.norm(band - exit_point, axis=1)))]
+        if np.linalg.norm(far - exit_point) > np.linalg.norm(curve[-1] - exit_point):
+            tail = [far]
+    return np.vstack([exit_point, curve[first:], *tail])
 
 
 def blade_area(pts: np.ndarray) -> float:
