@@ -33,14 +33,15 @@ def test_traits_json(scene_ply):
     result = json.loads(run("traits", path, "--json").stdout)
     assert result["schema"] == "phenomvs.traits/1"
     assert result["plant_height"] == pytest.approx(0.5, rel=0.02)
-    assert result["fruits"] is None  # per-fruit traits are not measured yet: null, with the reason
-    assert any(w.startswith("fruits:") for w in result["quality"]["warnings"])
+    assert result["fruits"] == [] and result["fruit_count"] == 0  # the scene has no fruit
     assert result["leaf_number"] == 4  # the scene's stem carries four leaf plates
 
 
 def test_traits_table_is_readable(scene_ply):
     out = run("traits", scene_ply[0]).stdout
-    assert "plant_height" in out and "0.50" in out and "traits not measured yet" in out
+    assert "plant_height" in out and "0.50" in out
+    assert "length cm" in out  # the per-leaf table
+    assert "not measured yet" not in out  # every trait of the scene is measured
     assert "{" not in out.splitlines()[0]
 
 

@@ -22,6 +22,7 @@ from phenomvs.cloud.ground import GroundOptions, GroundPlane, find_ground, groun
 from phenomvs.cloud.isolate import IsolationOptions, IsolationReport, isolate_plant
 from phenomvs.cloud.pointcloud import PointCloud
 from phenomvs.errors import EmptyCloudError, PhenoMVSError
+from phenomvs.fruit.plant import fruits_on_plant
 from phenomvs.labels import INSTANCE_FIELD, LABEL_FIELD, Organ, plant_mask
 from phenomvs.segment import SegmentOptions, segment_plant
 from phenomvs.segment.instances import instances_from_labels
@@ -35,6 +36,9 @@ STAGES = ("clean", "ground", "isolate", "segment", "stem", "leaves", "traits")
 
 #: Fewest plant points worth measuring.
 MIN_PLANT_POINTS = 10
+
+#: Keys of each fruit in the result's ``fruits`` list.
+FRUIT_KEYS = ("id", "vertical_diameter", "transverse_diameter", "fruit_shape_index", "partial")
 
 #: Most points the organ stages (stem, leaves) work on.
 ORGAN_POINTS = 60_000
@@ -200,7 +204,9 @@ def _segment(plant: PointCloud, labelled: bool, options: MeasureOptions) -> Poin
 
 
 def _organ_traits(plant: PointCloud, options: MeasureOptions, warnings: list[str], finish) -> tuple[StemResult | None, dict]:
-    """Stem and leaf traits of a segmented plant, and fruit_count; what cannot be measured gets a reason.
+    """Stem, leaf and fruit traits of a segmented plant; what cannot be measured gets a reason.
+
+    Each fruit's diameters come from its visible side (``partial``: the far side is not seen).
 
     Organs are measured on at most ``ORGAN_POINTS`` points, thinned on a
     voxel grid: a few points per square centimetre of leaf are plenty, and
@@ -210,7 +216,9 @@ def _organ_traits(plant: PointCloud, options: MeasureOptions, warnings: list[str
     label, instance = thin.fields[LABEL_FIELD], thin.fields[INSTANCE_FIELD]
     stem = stem_traits(thin.points, label, instance, skeleton_method=options.skeleton_method)
     warnings.extend(f"stem: {w}" for w in stem.warnings)
-    traits: dict = {"fruit_count": fruit_count(label, instance)}
+    traits: dict = {"fruit_count": fruit_count(label, instance),
+                    "fruits": [{key: fruit[key] for key in FRUIT_KEYS}
+                               for fruit in fruits_on_plant(thin.points, label, instance)]}
     if stem.node_number > 0:
         traits.update({key: getattr(stem, key) for key in
                        ("node_number", "internode_lengths", "internode_length_mean", "stem_length", "stem_diameters")})

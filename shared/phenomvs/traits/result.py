@@ -32,7 +32,7 @@ TRAIT_KEYS: dict[str, str] = {
     "total_leaf_area": "needs stem/leaf segmentation (not measured yet)",
     "phyllotaxy_angles": "needs stem/leaf segmentation (not measured yet)",
     "fruit_count": "needs fruit detection (not measured yet)",
-    "fruits": "per-fruit diameters come with the fruit traits (not measured yet)",
+    "fruits": "needs fruit detection (not measured yet)",
 }
 
 #: Units of the scalar and list traits, for tables and exports.
