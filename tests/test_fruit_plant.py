@@ -78,3 +78,17 @@ def test_real_partial_fruit_clouds_give_tomato_sizes():
     assert diameters.min() > 0.012 and diameters.max() < 0.13
     assert 0.035 < np.median(diameters[:, 0]) < 0.1
     assert np.all((diameters[:, 1] / diameters[:, 0] > 0.5) & (diameters[:, 1] / diameters[:, 0] < 2.0))
+
+
+def test_measure_plant_reports_each_fruit_it_segments():
+    """The whole pipeline, no hints: the result's fruits are its fruit instances, with true-sized diameters."""
+    from phenomvs.pipeline import MeasureOptions, measure_plant
+
+    twin = make_twin(stage=7, seed=0, n_points=150_000)
+    result = measure_plant(twin.cloud, MeasureOptions()).result
+    fruits = result["fruits"]
+    assert len(fruits) == result["fruit_count"] > 0
+    assert all(f["partial"] for f in fruits)
+    measured = np.median([f["transverse_diameter"] for f in fruits if f["transverse_diameter"] is not None])
+    true = np.median([f["transverse_diameter"] for f in twin.truth["fruits"]])
+    assert measured == pytest.approx(true, rel=0.15)
