@@ -76,8 +76,8 @@ def _supervise(processes: list[subprocess.Popen]) -> int:
     try:
         while not stopping and all(p.poll() is None for p in processes):
             time.sleep(0.5)
-    except KeyboardInterrupt:
-        pass
+    except KeyboardInterrupt:  # Ctrl-C: a normal way to stop
+        stopping = True
     for process in processes:
         if process.poll() is None:
             process.terminate()
