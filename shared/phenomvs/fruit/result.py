@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any
+
+from phenomvs.traits.result import trait_values
 
 FRUIT_SCHEMA = "phenomvs.fruit/1"
 
@@ -30,13 +31,7 @@ def build_fruit_result(traits: dict[str, Any], *, points: int, warnings: list[st
     warning, a reason from ``traits["_<key>_reason"]`` when given), the extras, quality."""
     warnings = list(warnings or [])
     result: dict[str, Any] = {"schema": FRUIT_SCHEMA, "units": "SI"}
-    for key, reason in FRUIT_TRAIT_KEYS.items():
-        value = traits.get(key)
-        if isinstance(value, float) and not math.isfinite(value):
-            value = None
-        if value is None:
-            warnings.append(f"{key}: {traits.get(f'_{key}_reason') or reason}")
-        result[key] = value
+    result.update(trait_values(traits, FRUIT_TRAIT_KEYS, warnings))
     result.update(extra or {})
     result["quality"] = {"points": int(points), "warnings": warnings}
     return result

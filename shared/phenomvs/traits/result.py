@@ -61,14 +61,26 @@ def build_result(
     """
     warnings = list(warnings or [])
     result: dict[str, Any] = {"schema": SCHEMA, "units": "SI", "ground": ground}
-    for key, reason in TRAIT_KEYS.items():
-        value = traits.get(key)
-        if isinstance(value, float) and not math.isfinite(value):
-            value = None
-            reason = "could not be computed from this cloud"
-        if value is None:
-            warnings.append(f"{key}: {traits.get(f'_{key}_reason') or reason or 'could not be measured'}")
-        result[key] = value
+    result.update(trait_values(traits, TRAIT_KEYS, warnings, non_finite="could not be computed from this cloud"))
     result.update(extra or {})
     result["quality"] = {"points": int(points), "warnings": warnings}
     return result
+
+
+def trait_values(traits: dict[str, Any], keys: dict[str, str], warnings: list[str],
+                 non_finite: str | None = None) -> dict[str, Any]:
+    """Every key of ``keys`` with its measured value, or ``None`` with a warning appended to ``warnings``.
+
+    The reason is ``traits["_<key>_reason"]`` when a stage gave one, else ``non_finite`` for a value
+    that is not finite (when given), else the key's default reason in ``keys``.
+    """
+    values: dict[str, Any] = {}
+    for key, reason in keys.items():
+        value = traits.get(key)
+        if isinstance(value, float) and not math.isfinite(value):
+            value = None
+            reason = non_finite or reason
+        if value is None:
+            warnings.append(f"{key}: {traits.get(f'_{key}_reason') or reason or 'could not be measured'}")
+        values[key] = value
+    return values
