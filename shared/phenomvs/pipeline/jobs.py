@@ -192,12 +192,18 @@ def _measured_cloud(context: StageContext):
     return read_cloud(stage_cloud(context)), MeasureOptions(up=up, **chosen)
 
 
+def uploaded_clouds(context: StageContext) -> list[Path]:
+    """The capture's uploaded cloud files, in upload order (the inputs are one file or a folder of them)."""
+    if context.inputs.is_file():
+        return [context.inputs]
+    if not context.inputs.is_dir():
+        return []
+    return sorted(p for p in context.inputs.rglob("*") if p.suffix.lower() in CLOUD_SUFFIXES)
+
+
 def stage_cloud(context: StageContext) -> Path:
     """The uploaded cloud of a cloud capture."""
-    if context.inputs.is_file():
-        return context.inputs
-    clouds = sorted(p for p in context.inputs.rglob("*") if p.suffix.lower() in CLOUD_SUFFIXES) \
-        if context.inputs.is_dir() else []
+    clouds = uploaded_clouds(context)
     if not clouds:
         raise PhenoMVSError("no point cloud to measure: reconstruct the photos first or upload a cloud")
     return clouds[0]
@@ -223,8 +229,7 @@ def _fruit(context: StageContext) -> StageOutput:
     from phenomvs.fruit import measure_fruit
     from phenomvs.fruit.outputs import write_fruit_outputs
 
-    clouds = [context.inputs] if context.inputs.is_file() else sorted(
-        p for p in context.inputs.rglob("*") if p.suffix.lower() in CLOUD_SUFFIXES)
+    clouds = uploaded_clouds(context)
     if not 1 <= len(clouds) <= 2:
         raise PhenoMVSError(f"a fruit capture needs one or two clouds (pedicle up, then pedicle to the front), "
                             f"found {len(clouds)}")
