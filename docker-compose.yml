@@ -12,7 +12,7 @@ x-service-env: &service-env
 services:
   api:
     build: .
-    command: ["phenomvs", "serve", "--host", "0.0.0.0", "--port", "8000", "--no-worker"]
+    command: ["phenomvs", "serve", "--host", "0.0.0.0", "--port", "8000", "--no-worker", "--api-processes", "2"]
     environment: *service-env
     volumes:
       - artifacts:/data

@@ -1,14 +1,15 @@
 """In-process API timings (FastAPI TestClient, one client): job status polls and a project's time series.
 
-Usage: .venv/bin/python bench/bench_api.py [DATABASE_URL]   (default: a temporary SQLite file)
-The database is migrated and filled with PLANTS × TRAITS × DATES observations first. This measures the
-route's own cost (no network, no concurrency); the loaded, over-HTTP figures are issue 8's benchmark.
+Usage: .venv/bin/python bench/bench_api.py [DATABASE_URL] [--plants N]   (default: a temporary SQLite file,
+1,000 plants). The database is migrated and filled with PLANTS × 17 traits × 20 dates observations first
+(340,000 at 1,000 plants: the project size of issue 8's target). This measures the route's own cost (no
+network, no concurrency); the loaded, over-HTTP figures come from tests/reliability/test_load.py.
 """
 
 from __future__ import annotations
 
+import argparse
 import statistics
-import sys
 import tempfile
 import time
 from datetime import datetime, timedelta, timezone
@@ -22,12 +23,18 @@ from phenomvs.store.models import Capture, CaptureSource, Job, JobState, Members
 from phenomvs.store.settings import ServiceSettings
 from phenomvs_api.app import create_app
 
-PLANTS, TRAITS, DATES = 100, 17, 20
+TRAITS, DATES = 17, 20
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("database_url", nargs="?", help="default: a temporary SQLite file")
+    parser.add_argument("--plants", type=int, default=1000)
+    args = parser.parse_args()
+    plants = args.plants
     tmp = Path(tempfile.mkdtemp())
-    url = sys.argv[1] if len(sys.argv) > 1 else f"sqlite:///{tmp / 'bench.db'}"
+    url = args.database_url or f"sqlite:///{tmp / 'bench.db'}"
+    seeding = time.perf_counter()
     migrate.upgrade(url)
     sessions = session_factory(make_engine(url))
     start = datetime(2026, 3, 1, 9, tzinfo=timezone.utc)
@@ -38,16 +45,17 @@ def main() -> None:
         db.add(project)
         db.flush()
         db.add(Membership(user_id=user.id, project_id=project.id, role=Role.viewer))
-        rows, job_id = [], None
-        for p in range(PLANTS):
+        rows, job_id, first_plant = [], None, None
+        for p in range(plants):
             plant = Plant(project_id=project.id, code=f"{p // 10}-{p % 10}")
             db.add(plant)
             db.flush()
-            for d in range(DATES):
-                capture = Capture(project_id=project.id, plant_id=plant.id, source=CaptureSource.cloud,
-                                  captured_at=start + timedelta(days=7 * d))
-                db.add(capture)
-                db.flush()
+            first_plant = first_plant or plant.id
+            captures = [Capture(project_id=project.id, plant_id=plant.id, source=CaptureSource.cloud,
+                                captured_at=start + timedelta(days=7 * d)) for d in range(DATES)]
+            db.add_all(captures)
+            db.flush()
+            for d, capture in enumerate(captures):
                 rows += [dict(project_id=project.id, plant_id=plant.id, capture_id=capture.id,
                               captured_at=capture.captured_at, trait=f"trait_{t:02d}", element=0,
                               value=0.01 * t + 0.001 * d, unit="m") for t in range(TRAITS)]
@@ -59,16 +67,20 @@ def main() -> None:
                 job_id = job.id
         db.execute(Observation.__table__.insert(), rows)
         project_id = project.id
+    print(f"seeded {plants} plants × {TRAITS} traits × {DATES} dates = {len(rows)} observations "
+          f"in {time.perf_counter() - seeding:.0f} s")
     settings = ServiceSettings(state_dir=tmp, database_url=url, broker_url=f"sqla+sqlite:///{tmp}/b.db",
                                storage_dir=tmp / "storage")
     headers = {"Authorization": f"Bearer {key}"}
     with TestClient(create_app(settings)) as client:
         for name, path, n in (("job status", f"/api/v1/projects/{project_id}/jobs/{job_id}", 300),
-                              ("plant series (1 trait)", f"/api/v1/projects/{project_id}/plants/1/series"
+                              ("plant series (1 trait)", f"/api/v1/projects/{project_id}/plants/{first_plant}/series"
                                                          f"?trait=trait_03", 100),
-                              (f"project series ({PLANTS * TRAITS * DATES} values, JSON)",
-                               f"/api/v1/projects/{project_id}/series", 5),
-                              ("project series (CSV)", f"/api/v1/projects/{project_id}/series?format=csv", 5)):
+                              (f"project series, 1 trait ({plants * DATES} values, JSON)",
+                               f"/api/v1/projects/{project_id}/series?trait=trait_03", 20),
+                              (f"project series, all ({plants * TRAITS * DATES} values, JSON)",
+                               f"/api/v1/projects/{project_id}/series", 3),
+                              ("project series, all (CSV)", f"/api/v1/projects/{project_id}/series?format=csv", 3)):
             client.get(path, headers=headers)
             times = []
             for _ in range(n):

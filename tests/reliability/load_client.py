@@ -1,6 +1,12 @@
 """The load generator of test_load.py, run as a second process on loopback (``python load_client.py URL KEY
 SPEC.json``): ``clients`` asyncio clients poll job status and pull plant time series while ``uploads`` photo
-sets are uploaded, for ``seconds``; prints one JSON object with counts, errors and latency percentiles (ms)."""
+sets are uploaded, for ``seconds``; prints one JSON object with counts, errors and latency percentiles (ms).
+
+Each polling client holds one keep-alive HTTP/1.1 connection of its own and speaks plain HTTP/1.1 over asyncio
+streams. httpx's asynchronous client costs a core for about 120 requests a second, so with it the generator,
+not the server, was the bottleneck and its own backlog was what the latencies measured; this client costs a
+small fraction of that. The multipart uploads (10 requests) still go through httpx.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +16,7 @@ import json
 import random
 import sys
 import time
+from urllib.parse import urlencode, urlsplit
 
 import httpx
 import numpy as np
@@ -32,44 +39,98 @@ def _percentiles(values: list[float]) -> dict[str, float]:
             "max_ms": round(float(array.max()), 1)}
 
 
+class Connection:
+    """One keep-alive HTTP/1.1 connection for GET requests (Content-Length or chunked answers)."""
+
+    def __init__(self, host: str, port: int, headers: dict[str, str]) -> None:
+        self.host, self.port = host, port
+        self.header_lines = "".join(f"{name}: {value}\r\n" for name, value in headers.items())
+        self.reader: asyncio.StreamReader | None = None
+        self.writer: asyncio.StreamWriter | None = None
+
+    async def get(self, path: str) -> tuple[int, bytes]:
+        if self.writer is None:
+            self.reader, self.writer = await asyncio.open_connection(self.host, self.port)
+        self.writer.write(f"GET {path} HTTP/1.1\r\nHost: {self.host}\r\n{self.header_lines}\r\n".encode("latin-1"))
+        await self.writer.drain()
+        head = await self.reader.readuntil(b"\r\n\r\n")
+        status_line, *header_lines = head.decode("latin-1").split("\r\n")
+        status = int(status_line.split(" ", 2)[1])
+        headers = {}
+        for line in header_lines:
+            if line:
+                name, _, value = line.partition(":")
+                headers[name.strip().lower()] = value.strip()
+        if headers.get("transfer-encoding", "").lower() == "chunked":
+            body = bytearray()
+            while size := int((await self.reader.readuntil(b"\r\n")).strip().split(b";")[0], 16):
+                body += await self.reader.readexactly(size + 2)
+                del body[-2:]
+            await self.reader.readuntil(b"\r\n")
+        else:
+            body = await self.reader.readexactly(int(headers.get("content-length", "0")))
+        if headers.get("connection", "").lower() == "close":
+            await self.close()
+        return status, bytes(body)
+
+    async def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = self.reader = None
+
+
 async def main(url: str, key: str, spec: dict) -> dict:
     headers = {"Authorization": f"Bearer {key}"}
     project, jobs, plants, captures = spec["project"], spec["jobs"], spec["plants"], spec["captures"]
     latencies: dict[str, list[float]] = {"status": [], "series": [], "upload": []}
     errors: list[str] = []
     stop_at = time.monotonic() + spec["seconds"]
-    limits = httpx.Limits(max_connections=spec["clients"] + spec["uploads"] + 10, max_keepalive_connections=None)
+    target = urlsplit(url)
 
-    async with httpx.AsyncClient(base_url=url, headers=headers, limits=limits, timeout=60.0) as http:
+    def record(kind: str, path: str, started: float, status: int | None, ok: int, text: str | Exception) -> None:
+        if status is None:
+            errors.append(f"{kind} {path}: {type(text).__name__} {text}")
+            return
+        latencies[kind].append(time.perf_counter() - started)
+        if status != ok:
+            errors.append(f"{kind} {path}: {status} {str(text)[:200]}")
 
-        async def timed(kind: str, method: str, path: str, ok: int = 200, **kwargs) -> None:
-            started = time.perf_counter()
-            try:
-                response = await http.request(method, path, **kwargs)
-                status = response.status_code
-            except httpx.HTTPError as exc:
-                errors.append(f"{kind} {path}: {type(exc).__name__} {exc}")
-                return
-            latencies[kind].append(time.perf_counter() - started)
-            if status != ok:
-                errors.append(f"{kind} {path}: {status} {response.text[:200]}")
-
-        async def poller(seed: int) -> None:
-            rng = random.Random(seed)
-            await asyncio.sleep(rng.random() * 0.5)  # clients do not arrive in lockstep
+    async def poller(seed: int) -> None:
+        rng = random.Random(seed)
+        connection = Connection(target.hostname, target.port, headers)
+        await asyncio.sleep(rng.random() * max(0.5, spec["think_s"]))  # clients do not arrive in lockstep
+        try:
             while time.monotonic() < stop_at:
                 if rng.random() < 0.6:
-                    await timed("status", "GET", f"/api/v1/projects/{project}/jobs/{rng.choice(jobs)}")
+                    kind, path = "status", f"/api/v1/projects/{project}/jobs/{rng.choice(jobs)}"
                 else:
-                    plant = rng.choice(plants)
-                    await timed("series", "GET", f"/api/v1/projects/{project}/plants/{plant}/series",
-                                params={"trait": "plant_height"})
+                    kind = "series"
+                    path = (f"/api/v1/projects/{project}/plants/{rng.choice(plants)}/series?"
+                            + urlencode({"trait": "plant_height"}))
+                started = time.perf_counter()
+                try:
+                    status, body = await connection.get(path)
+                except (OSError, asyncio.IncompleteReadError, ValueError) as exc:
+                    await connection.close()
+                    record(kind, path, started, None, 200, exc)
+                else:
+                    record(kind, path, started, status, 200, body.decode("utf-8", "replace"))
                 await asyncio.sleep(spec["think_s"])
+        finally:
+            await connection.close()
+
+    async with httpx.AsyncClient(base_url=url, headers=headers, timeout=60.0) as http:
 
         async def uploader(i: int) -> None:
             files = [("files", (f"upper/{j:02d}.jpg", _photo(100 * i + j))) for j in range(spec["photos_per_set"])]
-            await timed("upload", "POST", f"/api/v1/projects/{project}/captures/{captures[i]}/photos", ok=201,
-                        files=files)
+            path = f"/api/v1/projects/{project}/captures/{captures[i]}/photos"
+            started = time.perf_counter()
+            try:
+                response = await http.post(path, files=files)
+            except httpx.HTTPError as exc:
+                record("upload", path, started, None, 201, exc)
+            else:
+                record("upload", path, started, response.status_code, 201, response.text)
 
         started = time.monotonic()
         await asyncio.gather(*(poller(i) for i in range(spec["clients"])), *(uploader(i) for i in range(spec["uploads"])))

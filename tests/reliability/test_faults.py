@@ -56,17 +56,22 @@ def _worker_env(settings: ServiceSettings) -> dict[str, str]:
             "PHENOMVS_STALE_AFTER_S": "6", "PHENOMVS_SWEEP_INTERVAL_S": "2", "PHENOMVS_QUEUED_GRACE_S": "4"}
 
 
+def _project_and_plant(session) -> tuple[Project, Plant]:
+    project = Project(name=f"faults-{uuid.uuid4().hex[:6]}")
+    session.add(project)
+    session.flush()
+    plant = Plant(project_id=project.id, code="1-1", row=1, column=1)
+    session.add(plant)
+    session.flush()
+    return project, plant
+
+
 def _cloud_job(settings: ServiceSettings, cloud, options=None) -> int:
     """A project, plant, capture with an uploaded cloud and a queued traits job on it (rows as the API makes)."""
     storage = LocalStorage(settings.storage_dir)
     sessions = session_factory(make_engine(settings.database_url))
     with transaction(sessions) as session:
-        project = Project(name=f"faults-{uuid.uuid4().hex[:6]}")
-        session.add(project)
-        session.flush()
-        plant = Plant(project_id=project.id, code="1-1", row=1, column=1)
-        session.add(plant)
-        session.flush()
+        project, plant = _project_and_plant(session)
         capture = Capture(project_id=project.id, plant_id=plant.id, source=CaptureSource.cloud,
                           captured_at=datetime(2026, 5, 1, 9, tzinfo=timezone.utc))
         session.add(capture)
@@ -76,6 +81,32 @@ def _cloud_job(settings: ServiceSettings, cloud, options=None) -> int:
         session.add(Artifact(project_id=project.id, capture_id=capture.id, kind="cloud", name="plant.ply", path=key,
                              media_type="application/ply", size=stored.size, sha256=stored.sha256))
         job = Job(project_id=project.id, capture_id=capture.id, stages=["traits"], options=options or FAST_TRAITS)
+        session.add(job)
+        session.flush()
+        return job.id
+
+
+def _photo_job(settings: ServiceSettings, capture_dir: Path, options: dict) -> int:
+    """A photo capture with the rendered photos of ``capture_dir`` uploaded, and a queued reconstruct + traits job."""
+    storage = LocalStorage(settings.storage_dir)
+    sessions = session_factory(make_engine(settings.database_url))
+    with transaction(sessions) as session:
+        project, plant = _project_and_plant(session)
+        images = sorted((capture_dir / "images").rglob("*.jpg"))
+        groups: dict[str, int] = {}
+        for path in images:
+            groups[path.parent.name] = groups.get(path.parent.name, 0) + 1
+        capture = Capture(project_id=project.id, plant_id=plant.id, source=CaptureSource.photos, groups=groups,
+                          captured_at=datetime(2026, 5, 1, 9, tzinfo=timezone.utc))
+        session.add(capture)
+        session.flush()
+        for path in images:
+            name = f"{path.parent.name}/{path.name}"
+            key = f"projects/{project.id}/captures/{capture.id}/photos/{name}"
+            stored = storage.put_file(key, path)
+            session.add(Artifact(project_id=project.id, capture_id=capture.id, kind="photo", name=name, path=key,
+                                 media_type="image/jpeg", size=stored.size, sha256=stored.sha256))
+        job = Job(project_id=project.id, capture_id=capture.id, stages=["reconstruct", "traits"], options=options)
         session.add(job)
         session.flush()
         return job.id
@@ -264,56 +295,58 @@ def test_disk_full_in_the_middle_of_an_upload_is_507_and_stores_nothing(pg_url, 
 # ----------------------------------------------------------------- SIGKILL in each stage
 
 
-def _stage_available(stage: str) -> str | None:
+def _stage_job(settings: ServiceSettings, stage: str, tmp_path: Path) -> int:
+    """A queued job whose first stage is ``stage``, big enough that the stage runs for seconds after its first
+    heartbeat: a 150k-point cloud for ``traits``; 16 rendered photos in one ring (480 px) for ``reconstruct``."""
+    from phenomvs.synth import make_twin
+
     if stage == "traits":
-        return None
-    try:
-        import phenomvs.reconstruct  # noqa: F401
-    except ImportError:
-        return "phenomvs.reconstruct is not on main yet: no reconstruct stage to kill"
-    if os.environ.get("PHENOMVS_RELIABILITY_HEAVY") != "1":
-        return ("a photo reconstruction takes minutes on 2 cores, past the 6-minute budget of this suite: "
-                "set PHENOMVS_RELIABILITY_HEAVY=1 to run it")
-    return None
+        return _cloud_job(settings, make_twin(stage=5, seed=2, n_points=150_000).cloud, options={})
+    from phenomvs.synth.photos import CaptureSpec, render_capture
+
+    twin = make_twin(3, 1, n_points=20_000)
+    render_capture(twin, tmp_path / "capture", CaptureSpec(n_photos=16, width=480, ring_count=1, marker_size=0.08))
+    floor_z = json.loads((tmp_path / "capture" / "cameras.json").read_text())["floor_z"]
+    options = {"reconstruct": {"working_size": 480, "dense_size": 480, "marker_size_mm": 80,
+                               "marker_height_mm": floor_z * 1000}, "traits": FAST_TRAITS.get("traits", {})}
+    return _photo_job(settings, tmp_path / "capture", options)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("stage", ["traits", "reconstruct"])
 def test_a_worker_killed_in_the_middle_of_a_stage_leaves_a_job_a_new_worker_finishes(pg_url, tmp_path, stage):
-    if (reason := _stage_available(stage)) is not None:
-        pytest.skip(reason)
-    if stage == "reconstruct":
-        pytest.skip("the reconstruct trial needs a photo capture fixture from phenomvs.synth photos (not written yet)")
     from phenomvs.store.queue import enqueue_job
-    from phenomvs.synth import make_twin
 
     redis = PrivateRedis(tmp_path / "redis")
     redis.start()
     settings = small_settings(tmp_path, pg_url, redis.url)
-    # Big enough that the stage runs for seconds after its first heartbeat.
-    job_id = _cloud_job(settings, make_twin(stage=5, seed=2, n_points=150_000).cloud, options={})
+    job_id = _stage_job(settings, stage, tmp_path)
     log = tmp_path / "worker.log"
     first = start_worker(_worker_env(settings), log)
     try:
         assert enqueue_job(settings, job_id) == stage
-        _wait_jobs(settings, [job_id], lambda j: j.state == JobState.running and j.heartbeat_at is not None, 120,
-                   "the first worker to start the stage")
+        _wait_jobs(settings, [job_id], lambda j: j.state == JobState.running and j.heartbeat_at is not None
+                   and j.current_stage == stage, 120, "the first worker to start the stage")
         time.sleep(1.0)
     finally:
         kill(first)
     killed_in = _jobs(settings, [job_id])[0]
     second = start_worker(_worker_env(settings), log)
     try:
-        (job,) = _wait_jobs(settings, [job_id], lambda j: j.state.finished, 240, "the second worker to finish")
+        (job,) = _wait_jobs(settings, [job_id], lambda j: j.state.finished, 420, "the second worker to finish")
     finally:
         kill(second)
         redis.stop()
     duplicated = _duplicated(settings, [job_id])
     report(f"worker SIGKILL in {stage}", trials=1, jobs=1, lost=int(job.state != JobState.succeeded),
            duplicated=duplicated, attempts=job.attempts, killed_at_progress=killed_in.progress)
-    assert killed_in.state == JobState.running, "the kill did not land in the middle of the stage"
+    assert killed_in.state == JobState.running and killed_in.current_stage == stage, \
+        "the kill did not land in the middle of the stage"
     assert job.state == JobState.succeeded, (job.error, log.read_text()[-2000:])
-    assert job.attempts == 2 and duplicated == 0 and _observations(settings, job_id) > 5
+    # ``attempts`` counts stage runs started: each stage once, and the killed one once more.
+    takeovers = [e for e in job.log if e["message"].startswith("taking over")]
+    assert job.attempts == len(job.stages) + 1 and len(takeovers) == 1, json.dumps(job.log, indent=0)
+    assert duplicated == 0 and _observations(settings, job_id) > 5
 
 
 def test_private_services_are_not_the_shared_ones(tmp_path):

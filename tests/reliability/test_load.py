@@ -24,6 +24,11 @@ from reliability.services import PrivateRedis, free_port, kill
 
 CLIENTS = int(os.environ.get("PHENOMVS_LOAD_CLIENTS", "200"))
 SECONDS = float(os.environ.get("PHENOMVS_LOAD_SECONDS", "20"))
+#: Seconds each client waits between its requests: a dashboard that refreshes every second (most refresh every
+#: 5-30 s). 0.05 turns the test into a saturation run: the server's throughput, with latency = queueing.
+THINK_S = float(os.environ.get("PHENOMVS_LOAD_THINK_S", "1.0"))
+#: uvicorn processes of the API, as `phenomvs serve --api-processes` (docker-compose runs 2).
+API_PROCESSES = int(os.environ.get("PHENOMVS_LOAD_API_PROCESSES", "2"))
 UPLOADS = 10
 
 
@@ -68,7 +73,7 @@ def _seed(url: str) -> dict:
 @pytest.mark.slow
 def test_200_clients_poll_and_pull_series_while_10_photo_sets_upload_without_errors(pg_url, tmp_path):
     key = admin_key(pg_url)
-    spec = {**_seed(pg_url), "clients": CLIENTS, "uploads": UPLOADS, "seconds": SECONDS, "think_s": 0.05,
+    spec = {**_seed(pg_url), "clients": CLIENTS, "uploads": UPLOADS, "seconds": SECONDS, "think_s": THINK_S,
             "photos_per_set": 5}
     (tmp_path / "spec.json").write_text(json.dumps(spec))
     redis = PrivateRedis(tmp_path / "redis")
@@ -76,7 +81,8 @@ def test_200_clients_poll_and_pull_series_while_10_photo_sets_upload_without_err
     port = free_port()
     environment = {**os.environ, "DATABASE_URL": pg_url, "BROKER_URL": redis.url,
                    "STORAGE_DIR": str(tmp_path / "storage"), "PHENOMVS_STATE_DIR": str(tmp_path / "state")}
-    server = subprocess.Popen([sys.executable, "-m", "phenomvs", "serve", "--port", str(port), "--no-worker"],
+    server = subprocess.Popen([sys.executable, "-m", "phenomvs", "serve", "--port", str(port), "--no-worker",
+                               "--api-processes", str(API_PROCESSES)],
                               env=environment, stdout=open(tmp_path / "serve.log", "ab"), stderr=subprocess.STDOUT,
                               start_new_session=True)
     url = f"http://127.0.0.1:{port}"
@@ -96,6 +102,7 @@ def test_200_clients_poll_and_pull_series_while_10_photo_sets_upload_without_err
                                 timeout=SECONDS + 240)
         assert client.returncode == 0, client.stderr[-2000:]
         result = json.loads(client.stdout.strip().splitlines()[-1])
+        result.update(think_s=THINK_S, api_processes=API_PROCESSES)
         print(f"LOAD {json.dumps(result)}")
         with httpx.Client(base_url=url, headers=key.headers, timeout=60) as http:
             groups = [http.get(f"/api/v1/projects/{spec['project']}/captures/{c}").json()["groups"]

@@ -7,10 +7,12 @@ import base64
 import binascii
 import weakref
 from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from typing import Annotated
 
 from fastapi import Depends, Query, Request
+from fastapi.concurrency import run_in_threadpool
 from sqlalchemy import Select
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -42,13 +44,12 @@ def _gate(request: Request) -> asyncio.Semaphore:
     return gates[loop]
 
 
-async def session(request: Request) -> AsyncIterator[Session]:
-    """A session per request; routes commit what they change, anything else is rolled back.
+@asynccontextmanager
+async def gated_session(request: Request) -> AsyncIterator[Session]:
+    """A session held under the app's gate: at most :data:`~phenomvs.store.db.API_DB_CONCURRENCY` at once.
 
-    Async on purpose, and gated: at most :data:`~phenomvs.store.db.API_DB_CONCURRENCY` requests hold a session
-    at once (the others wait on the event loop), and the session is closed on the event loop, not in a worker
-    thread. A sync generator here deadlocked under 200 concurrent clients: every thread waited for a pooled
-    connection held by a request that itself waited for a thread to run its clean-up (see docs/reliability.md).
+    The session is closed on the event loop, not in a worker thread. Use it directly (not through
+    :data:`DB`) where a route must not hold a session the whole request, as the uploads while a body streams.
     """
     async with _gate(request):
         factory: sessionmaker[Session] = request.app.state.sessions
@@ -57,6 +58,17 @@ async def session(request: Request) -> AsyncIterator[Session]:
             yield db
         finally:
             db.close()
+
+
+async def session(request: Request) -> AsyncIterator[Session]:
+    """A session per request; routes commit what they change, anything else is rolled back.
+
+    Async on purpose, and gated (:func:`gated_session`): the requests past the gate wait on the event loop.
+    A sync generator here deadlocked under 200 concurrent clients: every thread waited for a pooled
+    connection held by a request that itself waited for a thread to run its clean-up (see docs/reliability.md).
+    """
+    async with gated_session(request) as db:
+        yield db
 
 
 DB = Annotated[Session, Depends(session)]
@@ -122,6 +134,15 @@ require_admin = _role(Role.admin)
 Viewer = Annotated[ProjectAccess, Depends(require_viewer)]
 Member = Annotated[ProjectAccess, Depends(require_member)]
 Admin = Annotated[ProjectAccess, Depends(require_admin)]
+
+
+async def member_access(request: Request, project_id: int) -> ProjectAccess:
+    """What ``Member`` checks, in a session of its own that is closed at once (the objects stay readable)."""
+    async with gated_session(request) as db:
+        def check() -> ProjectAccess:
+            return project_access(db, caller(request, db).user, project_id, Role.member)
+
+        return await run_in_threadpool(check)
 
 
 # ----------------------------------------------------------------- pagination

@@ -159,3 +159,13 @@ def unstore(storage: LocalStorage, rows: list[Artifact]) -> None:
     """Delete the files of rows whose transaction did not commit."""
     for row in rows:
         storage.delete(row.path)
+
+
+def commit_or_unstore(db: Session, storage: LocalStorage, rows: list[Artifact]) -> None:
+    """Commit the stored rows; if the commit fails, roll back and delete their files (all or nothing)."""
+    try:
+        db.commit()
+    except BaseException:
+        db.rollback()
+        unstore(storage, rows)
+        raise

@@ -16,6 +16,13 @@ import subprocess
 import sys
 import time
 
+from phenomvs.errors import PhenoMVSError
+
+#: Seconds an idle HTTP/1.1 connection is kept open (uvicorn's default is 5). Longer than the idle expiry of
+#: common clients' pools (httpx and requests: 5 s) on purpose: with equal timeouts a client can send a request
+#: on a connection in the very moment the server closes it, and gets "server disconnected" (seen under load).
+KEEP_ALIVE_S = 75
+
 
 def register(commands) -> None:
     serve = commands.add_parser("serve", help="run the HTTP API and a worker on this machine",
@@ -24,6 +31,8 @@ def register(commands) -> None:
     serve.add_argument("--host", default="127.0.0.1", help="address the API listens on (default 127.0.0.1)")
     serve.add_argument("--port", type=int, default=8000, help="port of the API (default 8000)")
     serve.add_argument("--no-worker", action="store_true", help="run the API only (workers run elsewhere)")
+    serve.add_argument("--api-processes", type=int, default=1, metavar="N",
+                       help="uvicorn worker processes serving the API (default 1; about one per core)")
     serve.set_defaults(run=run_serve)
 
 
@@ -33,6 +42,8 @@ def run_serve(args: argparse.Namespace) -> int:
     from phenomvs.store.migrate import upgrade
     from phenomvs.store.settings import ServiceSettings
 
+    if args.api_processes < 1:
+        raise PhenoMVSError(f"--api-processes must be at least 1, got {args.api_processes}")
     settings = ServiceSettings.from_env()
     settings.state_dir.mkdir(parents=True, exist_ok=True)
     upgrade(settings.database_url)
@@ -43,7 +54,8 @@ def run_serve(args: argparse.Namespace) -> int:
     environment = {**os.environ, "PHENOMVS_STATE_DIR": str(settings.state_dir), "PHENOMVS_API_URL": url,
                    "PHENOMVS_JSON_LOGS": "1"}
     processes = [subprocess.Popen([sys.executable, "-m", "uvicorn", "phenomvs_api.app:create_app", "--factory",
-                                   "--host", args.host, "--port", str(args.port), "--log-level", "warning"],
+                                   "--host", args.host, "--port", str(args.port), "--log-level", "warning",
+                                   "--timeout-keep-alive", str(KEEP_ALIVE_S), "--workers", str(args.api_processes)],
                                   env=environment)]
     if not args.no_worker:
         processes.append(subprocess.Popen(worker_command(queues="reconstruct,traits"), env=environment))

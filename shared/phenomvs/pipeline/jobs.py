@@ -15,6 +15,8 @@ HTTP; the worker turns a :class:`StageOutput` into artifacts and observations.
 
 from __future__ import annotations
 
+import copy
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -80,8 +82,13 @@ class JobOptions(_Options):
 
 
 def options_schema() -> dict:
-    """The JSON schema of :class:`JobOptions` (what ``GET /options`` serves)."""
-    return JobOptions.model_json_schema()
+    """The JSON schema of :class:`JobOptions` (what ``GET /options`` serves); a fresh copy each call."""
+    return copy.deepcopy(_options_schema())
+
+
+@functools.cache
+def _options_schema() -> dict:
+    return JobOptions.model_json_schema()  # some milliseconds: built once a process
 
 
 def parse_options(raw: dict | None) -> JobOptions:

@@ -53,8 +53,14 @@ def user_role(session: Session, user: User, project_id: int) -> Role | None:
 
 def project_access(session: Session, user: User, project_id: int, needed: Role = Role.viewer) -> ProjectAccess:
     """The project and the user's role in it, if at least ``needed``; NotFound for non-members."""
-    project = session.get(Project, project_id)
-    role = user_role(session, user, project_id) if project is not None else None
+    if user.is_superuser:
+        project, role = session.get(Project, project_id), Role.admin
+    else:  # one round trip for the project and the membership (every project route asks this first)
+        found = session.execute(
+            select(Project, Membership.role).outerjoin(
+                Membership, (Membership.project_id == Project.id) & (Membership.user_id == user.id))
+            .where(Project.id == project_id)).first()
+        project, role = found if found is not None else (None, None)
     if project is None or role is None:
         raise NotFound(f"project {project_id} not found")
     access = ProjectAccess(project, user, role)

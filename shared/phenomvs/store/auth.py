@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 
 from sqlalchemy import select
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, joinedload
 
 from phenomvs.errors import PhenoMVSError
 from phenomvs.store.models import ApiKey, User
@@ -69,7 +69,8 @@ def authenticate(session: Session, key: str) -> ApiKey | None:
     if parts is None:
         return None
     prefix, secret = parts
-    row = session.scalar(select(ApiKey).where(ApiKey.prefix == prefix))
+    # The user comes in the same query: every request needs it, and a lazy load is a second round trip.
+    row = session.scalar(select(ApiKey).options(joinedload(ApiKey.user)).where(ApiKey.prefix == prefix))
     if row is None or not hmac.compare_digest(row.key_hash, hash_secret(secret)):
         return None
     if row.revoked_at is not None:

@@ -14,8 +14,11 @@ POOL_SIZE, POOL_OVERFLOW = 8, 24
 #: Requests the API lets hold a database session at once: below the pool's capacity (32), so a request thread
 #: never waits for a connection (at 200 concurrent clients the default pool of 15 deadlocked the threadpool:
 #: threads blocked on the pool while the connections' owners waited for a thread to finish), and below
-#: AnyIO's 40 worker threads. The rest wait on the event loop, which costs nothing.
-API_DB_CONCURRENCY = 24
+#: AnyIO's 40 worker threads. The rest wait on the event loop, which costs nothing. No larger than the
+#: connections kept (POOL_SIZE): past it every request opened and closed a Postgres connection of the overflow,
+#: and 24 threads of one process fought for the GIL; at 8 the 200-client load test's median fell from 31 to
+#: 12 ms (docs/benchmarks.md). Uploads hold no session while their bodies stream, so 8 are not tied up by them.
+API_DB_CONCURRENCY = 8
 
 
 def make_engine(url: str) -> Engine:

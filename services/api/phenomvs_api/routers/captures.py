@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from datetime import datetime
 from typing import Annotated
 
@@ -9,11 +10,11 @@ from fastapi import APIRouter, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from sqlalchemy import func, select
 
-from phenomvs.store.access import Conflict, get_in_project
+from phenomvs.store.access import Conflict, NotFound, get_in_project
 from phenomvs.store.models import Artifact, Capture, CaptureKind, CaptureSource, Job, JobState, Plant
 from phenomvs.store.times import as_utc
 from phenomvs_api import intake, streaming
-from phenomvs_api.deps import DB, Member, Paging, Viewer, paginate, settings, storage
+from phenomvs_api.deps import DB, Member, Paging, Viewer, gated_session, member_access, paginate, settings, storage
 from phenomvs_api.errors import responses
 from phenomvs_api.idempotency import created, idempotency, request_digest
 from phenomvs_api.schemas import ArtifactOut, CaptureCreate, CaptureOut, Page, UploadOut
@@ -139,51 +140,63 @@ def list_capture_artifacts(capture_id: int, access: Viewer, db: DB, page: Paging
     return Page(items=[artifact_out(a) for a in rows], next_cursor=cursor)
 
 
-async def _upload(request: Request, access, db, capture_id: int, source: CaptureSource):
-    """Shared body of the two upload routes: receive, replay or check, store all or nothing."""
-    capture = await run_in_threadpool(get_in_project, db, Capture, capture_id, access.project.id, "capture")
+async def _upload(request: Request, project_id: int, capture_id: int, source: CaptureSource):
+    """Shared body of the two upload routes: receive, replay or check, store all or nothing.
+
+    No database session is held while the body streams (a photo set on a slow link takes minutes, and the
+    request sessions are few): one checks the caller and the capture first, another stores the files.
+    """
+    access = await member_access(request, project_id)
+    async with gated_session(request) as db:
+        capture = await run_in_threadpool(get_in_project, db, Capture, capture_id, project_id, "capture")
     if capture.source != source:
         raise Conflict(f"capture {capture_id} is a {capture.source.value} capture: upload "
                        f"{'photos to …/photos' if capture.source == CaptureSource.photos else 'a cloud to …/cloud'}")
     config, store = settings(request), storage(request)
-    idem = idempotency(request, db, access.user.id)
     staging_key, staging = store.staging()
     try:
         received = await streaming.receive(request, staging, max_bytes=config.max_upload_bytes,
                                            max_files=config.max_images,
                                            default_name=None)
-        replay = await run_in_threadpool(idem.replay, request_digest(request, f"sha256:{received.sha256}"))
+        digest = request_digest(request, f"sha256:{received.sha256}")
+        async with gated_session(request) as db:
+            idem = idempotency(request, db, access.user.id)
+            replay = await run_in_threadpool(idem.replay, digest)
         if replay is not None:
             return replay
+        # The content checks decode every image: seconds of CPU for a large set, with no session held.
+        if source == CaptureSource.photos:
+            files, skipped = await run_in_threadpool(intake.check_photos, received, staging, config)
+        else:
+            files, skipped = [await run_in_threadpool(intake.check_cloud_upload, received)], []
+        async with gated_session(request) as db:
+            idem = replace(idem, db=db)  # the key and digest it checked, in the session that stores
 
-        def check_and_store():
-            if source == CaptureSource.photos:
-                files, skipped = intake.check_photos(received, staging, config)
-                rows = intake.store(db, store, capture, files, config.max_images)
-            else:
-                # A plant capture is one cloud; a fruit capture may be two (pedicle up, then pedicle to the front).
-                most = 2 if capture.kind == CaptureKind.fruit else 1
-                clouds = db.scalar(select(func.count()).select_from(Artifact).where(
-                    Artifact.capture_id == capture.id, Artifact.kind == "cloud", Artifact.job_id.is_(None)))
-                if clouds >= most:
-                    raise Conflict(f"capture {capture.id} already has its {'two clouds' if most == 2 else 'cloud'}; "
-                                   "make a new capture for another")
-                rows, skipped = intake.store(db, store, capture, [intake.check_cloud_upload(received)]), []
-            body = UploadOut(capture=CaptureOut.model_validate(capture), added=[artifact_out(r) for r in rows],
-                             skipped=skipped)
-            answer = created(201, body, idem)
+            def store_all():
+                target = db.get(Capture, capture_id)
+                if target is None:  # deleted while the body streamed
+                    raise NotFound(f"capture {capture_id} not found in project {project_id}")
+                if source == CaptureSource.cloud:
+                    # A plant capture is one cloud; a fruit capture may be two (pedicle up, then to the front).
+                    most = 2 if target.kind == CaptureKind.fruit else 1
+                    clouds = db.scalar(select(func.count()).select_from(Artifact).where(
+                        Artifact.capture_id == target.id, Artifact.kind == "cloud", Artifact.job_id.is_(None)))
+                    if clouds >= most:
+                        raise Conflict(f"capture {target.id} already has its "
+                                       f"{'two clouds' if most == 2 else 'cloud'}; make a new capture for another")
+                rows = intake.store(db, store, target, files,
+                                    config.max_images if source == CaptureSource.photos else None)
+                body = UploadOut(capture=CaptureOut.model_validate(target), added=[artifact_out(r) for r in rows],
+                                 skipped=skipped)
+                answer = created(201, body, idem)
+                intake.commit_or_unstore(db, store, rows)
+                return answer
+
             try:
-                db.commit()
+                return await run_in_threadpool(store_all)
             except BaseException:
-                db.rollback()
-                intake.unstore(store, rows)
+                await run_in_threadpool(db.rollback)
                 raise
-            return answer
-
-        return await run_in_threadpool(check_and_store)
-    except BaseException:
-        await run_in_threadpool(db.rollback)
-        raise
     finally:
         store.delete_prefix(staging_key)
 
@@ -194,8 +207,8 @@ async def _upload(request: Request, access, db, capture_id: int, source: Capture
                          "PHENOMVS_MAX_IMAGE_PIXELS pixels); zips are extracted safely. The body is refused "
                          "with 413 as soon as it passes PHENOMVS_MAX_UPLOAD_BYTES. All files are stored, or none.",
              responses=responses(403, 409, 413, 415))
-async def upload_photos(capture_id: int, request: Request, access: Member, db: DB):
-    return await _upload(request, access, db, capture_id, CaptureSource.photos)
+async def upload_photos(project_id: int, capture_id: int, request: Request):
+    return await _upload(request, project_id, capture_id, CaptureSource.photos)
 
 
 @router.post("/{capture_id}/cloud", status_code=201, response_model=UploadOut, openapi_extra=_CLOUD,
@@ -203,7 +216,7 @@ async def upload_photos(capture_id: int, request: Request, access: Member, db: D
              description="The file is read in full: a header that does not match the data, or a cloud with "
                          "no finite point, is refused with 422.",
              responses=responses(403, 409, 413, 415))
-async def upload_cloud(capture_id: int, request: Request, access: Member, db: DB):
-    return await _upload(request, access, db, capture_id, CaptureSource.cloud)
+async def upload_cloud(project_id: int, capture_id: int, request: Request):
+    return await _upload(request, project_id, capture_id, CaptureSource.cloud)
 
 

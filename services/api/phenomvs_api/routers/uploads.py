@@ -266,12 +266,7 @@ def commit_upload(chunked_id: int, request: Request, access: Member, db: DB):
                   "added": [artifact_out(r).model_dump(mode="json") for r in rows], "skipped": skipped}
         upload.state, upload.result, upload.committed_at, upload.updated_at = (UploadState.committed, result,
                                                                                 _now(), _now())
-        try:
-            db.commit()
-        except BaseException:
-            db.rollback()
-            intake.unstore(store, rows)
-            raise
+        intake.commit_or_unstore(db, store, rows)
     except BaseException:
         db.rollback()
         db.execute(update(ChunkedUpload).where(ChunkedUpload.id == upload.id).values(state=UploadState.open))
