@@ -74,3 +74,28 @@ def test_dark_low_piece_dropped_by_colour_even_if_not_ring():
     colors = np.vstack([colors, np.tile(POT_RGB, (400, 1))]).astype(np.float32)
     mask, _ = isolate_plant(points, colors, ground_found=True, ground_rms=0.0005)
     assert mask[-400:].mean() == 0.0
+
+
+def test_large_pieces_join_across_a_lost_stem_only_with_the_second_tier():
+    """A reconstruction that lost the stem between two leaf clusters: whole leaves float 15 cm above the rest.
+
+    Pieces that large (a tenth of the core or more) join across ``large_attach_distance``; a small blob at the
+    same height still counts as a stereo floater.
+    """
+    points, _, labels = potted_plant(seed=7, with_pot=False, with_rim=False)
+    points = points[labels > 0]
+    rng = np.random.default_rng(7)
+    top = points[:, 2].max()
+    upper_leaves = rng.uniform([-0.05, 0.03, top + 0.148], [0.05, 0.07, top + 0.152], (len(points) // 3, 3))
+    blob = rng.normal([-0.15, -0.1, top + 0.15], 0.003, (60, 3))
+    cloud = np.vstack([points, upper_leaves, blob])
+    upper = slice(len(points), len(points) + len(upper_leaves))
+
+    plain, _ = isolate_plant(cloud, None, ground_found=True, options=IsolationOptions(attach_distance=0.1))
+    assert plain[upper].mean() == 0.0  # 15 cm is past the plain attach distance
+
+    two_tier = IsolationOptions(attach_distance=0.1, large_attach_distance=0.2)
+    mask, _ = isolate_plant(cloud, None, ground_found=True, options=two_tier)
+    assert mask[upper].mean() > 0.99
+    assert mask[-len(blob):].mean() == 0.0
+    assert mask[: len(points)].mean() > 0.98

@@ -5,7 +5,9 @@ The plant is what stands above the ground and hangs together: points are
 binned into voxels and the voxels joined into connected pieces
 (26-neighbourhood). The largest piece near the ground's centre is the
 plant's core; other pieces are kept when a chain of small gaps ties them to
-it (a leaf cut off by a hole in the cloud), they are not specks (floating
+it (a leaf cut off by a hole in the cloud), or, optionally, a chain of wider
+gaps between large pieces ties them (leaves of a reconstructed plant whose thin
+stem the stereo lost), they are not specks (floating
 stereo outliers are small against the plant), and they are not ground furniture
 (a pot rim: low, hollow and ring-shaped around the stem; a low piece that is
 not green, when colours are known). Without a ground there is no scene to
@@ -40,7 +42,11 @@ class IsolationOptions:
     ``far_distance``: without a ground, only pieces further than this from
     the rest are dropped; ``min_piece_fraction``: smaller pieces (relative to
     the core) are specks; ``rim_height``: pieces wholly below this may be pot
-    or tray.
+    or tray; ``large_attach_distance``: pieces of at least
+    ``large_piece_fraction`` of the core join each other across gaps up to this
+    wide (``None``: no such second tier). Meant for clouds already cropped to the
+    plant (a reconstruction's dense stage does that), where a large piece above
+    the ground is a leaf whose petiole or stem segment is missing, not clutter.
     """
 
     clearance: float | None = None
@@ -49,6 +55,8 @@ class IsolationOptions:
     far_distance: float = 0.2
     min_piece_fraction: float = 0.01
     rim_height: float = 0.04
+    large_attach_distance: float | None = None
+    large_piece_fraction: float = 0.1
 
 
 @dataclass
@@ -155,11 +163,17 @@ def _pieces_to_keep(points, colors, piece_of_point, piece_sizes, ground_found, o
     # Every piece may carry a chain (a sparse stem falls apart in specks), but specks are not kept.
     big_enough = sizes >= max(10, options.min_piece_fraction * sizes[core])
     if ground_found:
-        keep = _linked_to(core, sizes > 0, points, piece_of_point, options.attach_distance) & (big_enough | keep)
+        links = [_links(sizes > 0, points, piece_of_point, options.attach_distance)]
+        if options.large_attach_distance:
+            large = sizes >= options.large_piece_fraction * sizes[core]
+            links.append(_links(large, points, piece_of_point, options.large_attach_distance,
+                                thinning=options.attach_distance / 4.0))
+        keep = _joined_to(core, n_pieces, links) & (sizes > 0) & (big_enough | keep)
     else:
         # No ground, no scene to cut the plant from: the cloud is a plant already cut out (an organ
         # cloud of another pipeline, a sparse scan in fragments). Only what floats far off goes.
-        keep = _linked_to(core, sizes > 0, points, piece_of_point, options.far_distance)
+        links = [_links(sizes > 0, points, piece_of_point, options.far_distance)]
+        keep = _joined_to(core, n_pieces, links) & (sizes > 0)
     report.ground_furniture = int(piece_sizes[furniture].sum())
     report.detached = int(piece_sizes[~keep & ~furniture].sum())
     return keep
@@ -180,23 +194,29 @@ def _core_piece(points, piece_of_point, sizes, ground_found) -> int:
     return int(np.argmax(sizes / (1.0 + (nearest / 0.1) ** 2)))
 
 
-def _linked_to(core: int, eligible: np.ndarray, points, piece_of_point, distance: float) -> np.ndarray:
-    """Pieces (bool per piece) joined to ``core`` by a chain of gaps no wider than ``distance``.
+def _links(eligible: np.ndarray, points, piece_of_point, distance: float,
+           thinning: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs ``(a, b)`` of ``eligible`` pieces (bool per piece) with a gap no wider than ``distance``.
 
-    Single linkage over the pieces: a sparse single-view scan falls apart in
-    fragments that only a chain of small gaps ties to the stem. The gaps are
-    measured between points thinned to a quarter of ``distance``, which
-    keeps the pair search small.
+    The gaps are measured between points thinned to ``thinning`` (default: a
+    quarter of ``distance``), which keeps the pair search small.
     """
     chosen = eligible[piece_of_point]
-    thin_points, thin_piece = _thin(points[chosen], piece_of_point[chosen], distance / 4.0)
+    thin_points, thin_piece = _thin(points[chosen], piece_of_point[chosen], thinning or distance / 4.0)
     pairs = cKDTree(thin_points).query_pairs(distance, output_type="ndarray")
     a, b = thin_piece[pairs[:, 0]], thin_piece[pairs[:, 1]]
     between = a != b
-    n = len(eligible)
-    graph = coo_matrix((np.ones(int(between.sum())), (a[between], b[between])), shape=(n, n))
+    return a[between], b[between]
+
+
+def _joined_to(core: int, n_pieces: int, links: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """Pieces (bool per piece) joined to ``core`` by a chain of ``links`` (single linkage over the pieces:
+    a sparse single-view scan falls apart in fragments that only a chain of small gaps ties to the stem)."""
+    a = np.concatenate([pair[0] for pair in links])
+    b = np.concatenate([pair[1] for pair in links])
+    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(n_pieces, n_pieces))
     _, group = connected_components(graph, directed=False)
-    return eligible & (group == group[core])
+    return group == group[core]
 
 
 def _thin(points: np.ndarray, piece: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:

@@ -317,6 +317,9 @@ BELOW_GROUND = 0.02
 #: pieces several centimetres apart; the dense stage has already cropped the scene to the plant's region,
 #: so there is little else to take in by bridging wider gaps than a scanned cloud needs.
 ATTACH_DISTANCE = 0.10
+#: Where the stem is lost over a longer stretch, whole leaves float 10-15 cm apart (seen on the 30-photo 640 px
+#: twin, whose upper stem is 3 px wide): large pieces (a tenth of the core or more) join across this much.
+LARGE_ATTACH_DISTANCE = 0.20
 
 
 def traits_input(out_dir: Path):
@@ -336,4 +339,5 @@ def traits_input(out_dir: Path):
     up = (0.0, 0.0, 1.0) if summary.get("gravity") == "markers" else None
     if summary.get("ground_at_z0"):
         cloud = cloud.select(cloud.points[:, 2] > -BELOW_GROUND)
-    return cloud, MeasureOptions(up=up, isolation=IsolationOptions(attach_distance=ATTACH_DISTANCE))
+    return cloud, MeasureOptions(up=up, isolation=IsolationOptions(
+        attach_distance=ATTACH_DISTANCE, large_attach_distance=LARGE_ATTACH_DISTANCE))
