@@ -22,7 +22,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from phenomvs.errors import PhenoMVSError
 
@@ -30,6 +30,8 @@ from phenomvs.errors import PhenoMVSError
 JOB_STAGES = ("reconstruct", "traits", "fruit")
 
 CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".txt", ".csv", ".pts", ".las", ".laz")
+#: The rig path's cloud with the support pole removed, as a reconstruct stage stores it.
+RIG_POLE_FREE = "cloud_without_pole.ply"
 
 
 class CanceledError(PhenoMVSError):
@@ -55,6 +57,18 @@ class ReconstructOptions(_Options):
     marker_height_mm: float = Field(0.0, ge=-1000, le=1000, description="height of the markers above the soil "
                                                                         "surface (negative: on the floor)")
     scale_factor: float | None = Field(None, gt=0, description="metres per model unit, when no markers are seen")
+    rig: dict | None = Field(None, description="calibrated cameras: the content of a PhenoMVS rig file as JSON "
+                             "(format, cameras or turntable; docs/rig.md). Given, the photos are not posed by "
+                             "structure from motion: silhouettes are carved with these cameras (a fixed rig or "
+                             "a turntable); each camera names its photo")
+    rig_voxel_mm: float = Field(4.0, ge=1, le=50, description="finest voxel of the carving on the rig path (mm)")
+
+    @field_validator("rig")
+    @classmethod
+    def _a_valid_rig(cls, value: dict | None) -> dict | None:
+        if value is not None:
+            rig_from_options(value)
+        return value
 
     def core(self):
         """These options as :class:`phenomvs.reconstruct.ReconstructOptions` (metres)."""
@@ -63,6 +77,21 @@ class ReconstructOptions(_Options):
         return CoreOptions(working_size=self.working_size, dense_size=self.dense_size, matcher=self.matcher,
                            mapper=self.mapper, dense=self.dense, marker_side=self.marker_size_mm / 1000,
                            marker_height=self.marker_height_mm / 1000, scale_factor=self.scale_factor)
+
+
+def rig_from_options(value: dict):
+    """The :class:`phenomvs.rig.Rig` of a job's ``reconstruct.rig`` option; a bad one raises ValueError saying why."""
+    from phenomvs.rig.io import rig_from_dict
+    from phenomvs.rig.validate import check_rig
+
+    try:
+        rig = rig_from_dict(value, "rig")
+        check_rig(rig)
+    except PhenoMVSError as exc:
+        raise ValueError(str(exc)) from None
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:  # a field of the wrong shape
+        raise ValueError(f"rig: not a valid rig description ({type(exc).__name__}: {exc})") from None
+    return rig
 
 
 class TraitsOptions(_Options):
@@ -172,13 +201,48 @@ def run_stage(name: str, context: StageContext) -> StageOutput:
 
 
 def _reconstruct(context: StageContext) -> StageOutput:
+    options = context.options.reconstruct
+    if options.rig is not None:
+        return _reconstruct_rig(context)
     from phenomvs.reconstruct import reconstruct  # heavy (pycolmap): imported when a job needs it
 
     out = context.output_dir("reconstruct")
-    result = reconstruct(context.inputs, out, context.options.reconstruct.core(),
+    result = reconstruct(context.inputs, out, options.core(),
                          progress=lambda stage, fraction: context.progress(fraction),
                          should_cancel=context.should_cancel)
     return StageOutput(files=[p for p in (result.cloud_path, result.cameras_path, result.report_path) if p.is_file()])
+
+
+def _reconstruct_rig(context: StageContext) -> StageOutput:
+    """The calibrated-camera path: the capture's photos, by name, to the cameras of the ``rig`` option."""
+    from phenomvs.rig.pipeline import RigOptions, reconstruct_rig
+
+    options = context.options.reconstruct
+    out = context.output_dir("reconstruct")
+    photos = _flat_photo_folder(context.inputs, out / "photos")
+
+    def progress(stage: str, fraction: float) -> None:
+        context.check_canceled()  # the carving has no cancel hook of its own; its progress calls are frequent
+        context.progress(fraction)
+
+    result = reconstruct_rig(photos, rig_from_options(options.rig), out,
+                             RigOptions(voxel=options.rig_voxel_mm / 1000, traits=False), progress=progress)
+    # Renamed: a job's artifacts have one name each, and the traits stage writes the isolated plant.ply.
+    pole_free = result.plant_path.rename(out / RIG_POLE_FREE)
+    return StageOutput(files=[result.cloud_path, pole_free, result.rig_path, result.report_path])
+
+
+def _flat_photo_folder(inputs: Path, folder: Path) -> Path:
+    """The uploaded photos (in group sub-folders) linked side by side in ``folder``: a rig names photos, not groups."""
+    folder.mkdir(parents=True, exist_ok=True)
+    seen: dict[str, Path] = {}
+    for photo in sorted(p for p in Path(inputs).rglob("*") if p.is_file() or p.is_symlink()):
+        if photo.name in seen:
+            raise PhenoMVSError(f"two photos are named {photo.name} ({seen[photo.name].parent.name}/ and "
+                                f"{photo.parent.name}/): a rig pairs photos with cameras by name")
+        seen[photo.name] = photo
+        (folder / photo.name).symlink_to(photo.resolve())
+    return folder
 
 
 def _measured_cloud(context: StageContext):
@@ -190,6 +254,11 @@ def _measured_cloud(context: StageContext):
     chosen = {"labels_field": options.labels_field, "organs": options.organs,
               "skeleton_method": options.skeleton_method}
     reconstruction = context.workdir / "reconstruct"
+    if (reconstruction / "rig.yaml").is_file():  # the calibrated-camera path
+        from phenomvs.rig.pipeline import traits_input as rig_traits_input
+
+        cloud, measure = rig_traits_input(reconstruction, plant_file=RIG_POLE_FREE)
+        return cloud, replace(measure, **chosen)
     if (reconstruction / "cloud.ply").is_file():
         from phenomvs.reconstruct.pipeline import traits_input
 

@@ -246,6 +246,7 @@ def reconstruct_rig(photo_dir: str | Path, rig: Rig | str | Path, out_dir: str |
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = rotation, offset
     report["frame"] = {"up_world": np.asarray(up).round(5).tolist(), "up_source": up_source,
+                       "ground_at_z0": bool(world_is_frame),
                        "world_to_frame": T.round(6).tolist(),
                        "ground": ("the rig's world (z up, ground at z = 0)" if world_is_frame else
                                   "z = 0 at the lowest reconstructed point (the pot or the bottom of the captured "
@@ -304,11 +305,8 @@ def reconstruct_rig(photo_dir: str | Path, rig: Rig | str | Path, out_dir: str |
     if options.traits:
         from phenomvs.pipeline import MeasureOptions, measure_plant
 
-        subject = plant
+        subject = _above_ground(plant, world_is_frame, result.voxel)
         if world_is_frame:
-            # The ground is known (z = 0): what is below it (pot, soil) is not plant, and leaving it
-            # out spares the traits stage a search for the ground among the hull's flat patches.
-            subject = plant.select(plant.points[:, 2] > result.voxel)
             report["traits_input"] = "points above the rig's ground (z > one voxel)"
         try:
             measurement = measure_plant(subject, MeasureOptions(up=(0.0, 0.0, 1.0)))
@@ -326,6 +324,31 @@ def reconstruct_rig(photo_dir: str | Path, rig: Rig | str | Path, out_dir: str |
         progress("done", 1.0)
     return RigResult(out_dir=out_dir, cloud_path=cloud_path, plant_path=plant_path, rig_path=rig_path,
                      report_path=report_path, report=report)
+
+
+def _above_ground(plant, ground_at_z0: bool, voxel: float):
+    """What the traits stage measures of the pole-free cloud.
+
+    Where the ground is known (z = 0), what is below it (pot, soil) is not plant, and leaving it out
+    spares the traits stage a search for the ground among the hull's flat patches.
+    """
+    return plant.select(plant.points[:, 2] > voxel) if ground_at_z0 else plant
+
+
+def traits_input(out_dir: str | Path, plant_file: str = "plant.ply"):
+    """The cloud the service's traits stage measures after :func:`reconstruct_rig` wrote ``out_dir``, and how.
+
+    Returns ``(cloud, MeasureOptions)``: the plant without its pole (``plant_file``), in the z-up frame of
+    the run, as the run's own traits step measures it.
+    """
+    from phenomvs.cloud.io import read_cloud
+    from phenomvs.pipeline import MeasureOptions
+
+    out_dir = Path(out_dir)
+    report = json.loads((out_dir / "report.json").read_text())
+    plant = _above_ground(read_cloud(out_dir / plant_file), bool(report["frame"].get("ground_at_z0")),
+                          float(report["carve"]["voxel_m"]))
+    return plant, MeasureOptions(up=(0.0, 0.0, 1.0))
 
 
 def pole_axis_check(pole, cameras, labels, pole_class: int = 3) -> dict:
