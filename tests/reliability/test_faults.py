@@ -259,7 +259,12 @@ def _noise_jpeg(seed: int, side: int = 460) -> bytes:
 def test_disk_full_in_the_middle_of_an_upload_is_507_and_stores_nothing(pg_url, tmp_path):
     """The storage root on a 1 MiB tmpfs; seven noise JPEGs of ~0.25 MiB each fill it in the middle of the upload.
     (A tmpfs, not RLIMIT_FSIZE: the limit would also hit the test process and SQLite, and EFBIG is not the
-    ENOSPC a full disk gives; a tmpfs is a real file system that really fills.)"""
+    ENOSPC a full disk gives; a tmpfs is a real file system that really fills.)
+
+    Sent with its Content-Length, the body is refused before it is read (the disk has less room than it
+    announces); streamed without one, the disk fills while it arrives. Both are 507 and leave nothing."""
+    import httpx
+
     from phenomvs_api.app import create_app
 
     settings = small_settings(tmp_path / "state", pg_url)
@@ -276,19 +281,26 @@ def test_disk_full_in_the_middle_of_an_upload_is_507_and_stores_nothing(pg_url, 
             url = f"{API}/projects/{project}/captures/{capture}/photos"
             photos = [_noise_jpeg(i) for i in range(7)]
             assert sum(map(len, photos)) > 1.5 * (1 << 20) and sum(map(len, photos)) < settings.max_upload_bytes
-            rows, files = row_counts(pg_url), stored_files(settings.storage_dir)
-            full = client.post(url, headers=h, files=[("files", (f"upper/{i}.jpg", p)) for i, p in enumerate(photos)])
+            files = [("files", (f"upper/{i}.jpg", p)) for i, p in enumerate(photos)]
+            rows, stored = row_counts(pg_url), stored_files(settings.storage_dir)
+            announced = client.post(url, headers=h, files=files)
+            body = httpx.Request("POST", "http://x", files=files)  # the same multipart body, sent in pieces
+            raw = body.read()
+            streamed = client.post(url, headers={**h, "Content-Type": body.headers["Content-Type"]},
+                                   content=(raw[i:i + 65536] for i in range(0, len(raw), 65536)))
             rows_after, files_after = row_counts(pg_url), stored_files(settings.storage_dir)
             fits = client.post(url, headers=h, files=[("files", ("upper/small.jpg", _noise_jpeg(9, 120)))])
     finally:
         disk.unmount()
-    report("disk full mid-upload", trials=1, status=full.status_code, rows_left=sum(rows_after.values()) - sum(
-        rows.values()), files_left=len(files_after) - len(files), next_upload=fits.status_code)
-    assert full.status_code == 507, full.text
-    error = full.json()["error"]
-    assert error["code"] == "insufficient_storage" and "space" in error["message"], error
-    assert str(settings.storage_dir) not in error["message"]
-    assert rows_after == rows and files_after == files, "the failed upload left something behind"
+    report("disk full mid-upload", trials=2, status=[announced.status_code, streamed.status_code],
+           rows_left=sum(rows_after.values()) - sum(rows.values()), files_left=len(files_after) - len(stored),
+           next_upload=fits.status_code)
+    for answer, words in ((announced, "free"), (streamed, "space")):
+        assert answer.status_code == 507, answer.text
+        error = answer.json()["error"]
+        assert error["code"] == "insufficient_storage" and words in error["message"], error
+        assert str(settings.storage_dir) not in error["message"]
+    assert rows_after == rows and files_after == stored, "a failed upload left something behind"
     assert fits.status_code == 201, fits.text
 
 

@@ -28,6 +28,7 @@ RULES = {
     ("GET", f"{API}/users"): "superuser", ("POST", f"{API}/users"): "superuser",
     ("POST", f"{API}/users/{{user_id}}/keys"): "superuser",
     ("GET", P): "viewer", ("PATCH", P): "admin", ("DELETE", P): "admin",
+    ("GET", f"{P}/storage"): "viewer", ("PUT", f"{P}/quota"): "superuser",
     ("GET", f"{P}/members"): "viewer", ("PUT", f"{P}/members/{{user_id}}"): "admin",
     ("DELETE", f"{P}/members/{{user_id}}"): "admin",
     ("POST", f"{P}/plants"): "member", ("GET", f"{P}/plants"): "viewer", ("GET", f"{P}/plants/{{plant_id}}"): "viewer",

@@ -14,7 +14,7 @@ from phenomvs.store import jsonlog
 from phenomvs.store.db import make_engine, session_factory
 from phenomvs.store.settings import ServiceSettings
 from phenomvs.store.storage import LocalStorage
-from phenomvs_api import errors
+from phenomvs_api import errors, retention
 from phenomvs_api.access_log import AccessLog
 from phenomvs_api.limits import BodyLimit
 from phenomvs_api.routers import (
@@ -58,8 +58,9 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         engine = make_engine(settings.database_url)
         app.state.engine = engine
         app.state.sessions = session_factory(engine)
-        # Background work of the API process: webhook deliveries, and the sweep of stale chunked uploads.
-        background = [asyncio.create_task(uploads.sweeper_task(app))]
+        # Background work of the API process: webhook deliveries, the sweep of stale chunked uploads, and
+        # the retention policies of the projects.
+        background = [asyncio.create_task(uploads.sweeper_task(app)), asyncio.create_task(retention.retention_task(app))]
         if webhooks.poll_seconds(app) > 0:
             background.append(asyncio.create_task(webhooks.dispatcher_task(app)))
         try:

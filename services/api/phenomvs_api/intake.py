@@ -14,6 +14,7 @@ transaction rolled back, so a refused upload leaves nothing in the database or t
 from __future__ import annotations
 
 import re
+import shutil
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
@@ -22,7 +23,8 @@ from sqlalchemy.orm import Session
 
 from phenomvs.pipeline.jobs import CLOUD_SUFFIXES
 from phenomvs.store.access import Conflict
-from phenomvs.store.models import Artifact, Capture
+from phenomvs.store.models import Artifact, Capture, Project
+from phenomvs.store.retention import check_quota, human_bytes
 from phenomvs.store.settings import ServiceSettings
 from phenomvs.store.storage import LocalStorage
 from phenomvs.store.uploads import (
@@ -35,6 +37,7 @@ from phenomvs.store.uploads import (
     head,
     is_zip,
 )
+from phenomvs_api.errors import ApiError
 from phenomvs_api.streaming import Received
 
 GROUP_PATTERN = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
@@ -130,6 +133,8 @@ def store(db: Session, storage: LocalStorage, capture: Capture, files: list[Chec
     if max_images is not None and len(existing) + len(files) > max_images:
         raise UploadRejected(f"a capture holds at most {max_images} photos; this upload would make "
                              f"{len(existing) + len(files)}", "too_many_files")
+    project = db.get(Project, capture.project_id)
+    check_quota(db, project, sum(f.path.stat().st_size for f in files))
     moved: list[str] = []
     try:
         rows = []
@@ -159,6 +164,18 @@ def unstore(storage: LocalStorage, rows: list[Artifact]) -> None:
     """Delete the files of rows whose transaction did not commit."""
     for row in rows:
         storage.delete(row.path)
+
+
+def ensure_disk_space(folder: Path, incoming_bytes: int) -> None:
+    """Refuse with 507 before receiving ``incoming_bytes`` that the disk holding ``folder`` has no room for."""
+    folder = Path(folder)
+    while not folder.exists() and folder != folder.parent:  # not made yet: the disk it will be on
+        folder = folder.parent
+    free = shutil.disk_usage(folder).free
+    if incoming_bytes > free:
+        raise ApiError(507, "insufficient_storage", f"the server's storage has {human_bytes(free)} free and this "
+                       f"upload needs {human_bytes(incoming_bytes)}; nothing was stored; try again later or tell "
+                       "the administrator", headers={"Retry-After": "60"})
 
 
 def commit_or_unstore(db: Session, storage: LocalStorage, rows: list[Artifact]) -> None:

@@ -79,10 +79,38 @@ class ProjectCreate(_In):
     layout: dict[str, Any] | None = Field(None, description="greenhouse layout: rows, spacing, landmarks")
 
 
+RetentionDays = Annotated[int | None, Field(ge=0, le=36_500)]
+
+
 class ProjectUpdate(_In):
     name: Name | None = None
     description: Annotated[str | None, Field(max_length=10_000)] = None
     layout: dict[str, Any] | None = None
+    photo_retention_days: RetentionDays = Field(None, description="days a capture's photos are kept after a job "
+                                                "reconstructed it successfully (null: for ever)")
+    intermediate_retention_days: RetentionDays = Field(None, description="days a succeeded job's intermediate "
+                                                       "files are kept (null: for ever); results are always kept")
+
+
+class QuotaSet(_In):
+    quota_bytes: Annotated[int | None, Field(ge=0, le=2**62)] = Field(
+        description="bytes the project's files may take (null: no quota)")
+
+
+class UsageKind(_Out):
+    bytes: int
+    files: int
+
+
+class StorageOut(_Out):
+    """A project's stored files against its quota, and its retention policy."""
+
+    bytes: int = Field(description="bytes of the project's artifacts (uploads and job outputs)")
+    files: int
+    by_kind: dict[str, UsageKind]
+    quota_bytes: int | None
+    photo_retention_days: int | None
+    intermediate_retention_days: int | None
 
 
 class ProjectOut(_Out):
@@ -92,6 +120,9 @@ class ProjectOut(_Out):
     layout: dict[str, Any] | None
     created_at: Utc
     role: Role | None = Field(None, description="your role in the project")
+    quota_bytes: int | None = None
+    photo_retention_days: int | None = None
+    intermediate_retention_days: int | None = None
 
 
 class MemberSet(_In):

@@ -11,7 +11,20 @@ from __future__ import annotations
 import enum
 from datetime import datetime, timezone
 
-from sqlalchemy import JSON, Boolean, DateTime, Enum, Float, ForeignKey, Index, Integer, String, Text, UniqueConstraint
+from sqlalchemy import (
+    JSON,
+    BigInteger,
+    Boolean,
+    DateTime,
+    Enum,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    String,
+    Text,
+    UniqueConstraint,
+)
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
 
@@ -100,6 +113,13 @@ class Project(Base):
     description: Mapped[str | None] = mapped_column(Text)
     layout: Mapped[dict | None]
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    #: Bytes the project's stored files (uploads and job outputs) may take; None: no quota. Set by a superuser.
+    quota_bytes: Mapped[int | None] = mapped_column(BigInteger)
+    #: Days a capture's photos are kept after a job reconstructed it successfully; None: kept for ever.
+    photo_retention_days: Mapped[int | None]
+    #: Days a succeeded job's intermediate files (what no artifact names: depth maps, features, sparse
+    #: models) are kept; None: kept for ever. Results and traits are always kept.
+    intermediate_retention_days: Mapped[int | None]
 
     memberships: Mapped[list[Membership]] = relationship(back_populates="project", cascade="all, delete-orphan")
     plants: Mapped[list[Plant]] = relationship(back_populates="project", cascade="all, delete-orphan")
@@ -156,6 +176,8 @@ class Capture(Base):
     groups: Mapped[dict | None]
     notes: Mapped[str | None] = mapped_column(Text)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    #: When the project's retention policy deleted the photos (the reconstruction's results stay).
+    photos_deleted_at: Mapped[datetime | None]
 
     plant: Mapped[Plant] = relationship(back_populates="captures")
 
@@ -195,6 +217,8 @@ class Job(Base):
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     started_at: Mapped[datetime | None]
     finished_at: Mapped[datetime | None]
+    #: When the retention policy deleted the job's intermediate files.
+    intermediates_deleted_at: Mapped[datetime | None]
     updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
 
     capture: Mapped[Capture] = relationship()

@@ -155,6 +155,9 @@ async def _upload(request: Request, project_id: int, capture_id: int, source: Ca
     config, store = settings(request), storage(request)
     staging_key, staging = store.staging()
     try:
+        length = request.headers.get("content-length", "")
+        if length.isdigit():
+            intake.ensure_disk_space(staging, int(length))
         received = await streaming.receive(request, staging, max_bytes=config.max_upload_bytes,
                                            max_files=config.max_images,
                                            default_name=None)

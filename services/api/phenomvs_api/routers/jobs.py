@@ -95,6 +95,10 @@ def create_job(project_id: int, body: JobCreate, request: Request, access: Membe
     options = parse_options(body.options).model_dump(mode="json")
     if db.scalar(select(Artifact.id).where(Artifact.capture_id == capture.id, Artifact.job_id.is_(None))
                  .limit(1)) is None and ("reconstruct" in stages or capture.source.value == "cloud"):
+        if capture.photos_deleted_at is not None and "reconstruct" in stages:
+            raise Conflict(f"the photos of capture {capture.id} were deleted on {capture.photos_deleted_at:%Y-%m-%d} "
+                           "by the project's retention policy; its reconstruction's results are kept: run "
+                           "the later stages alone (stages without 'reconstruct')")
         what = "photos" if capture.source.value == "photos" else "its point cloud"
         raise Conflict(f"capture {capture.id} has no uploads yet: upload {what} first")
     job = Job(project_id=project_id, capture_id=capture.id, created_by=access.user.id, state=JobState.queued,

@@ -5,12 +5,13 @@ from __future__ import annotations
 from fastapi import APIRouter, Request, Response
 from sqlalchemy import select
 
-from phenomvs.store.access import Conflict
+from phenomvs.store.access import Conflict, NotFound
 from phenomvs.store.models import Artifact, Job, JobState, Membership, Project, Role
-from phenomvs_api.deps import DB, Admin, CurrentCaller, Paging, Viewer, paginate, storage
+from phenomvs.store.retention import project_usage
+from phenomvs_api.deps import DB, Admin, CurrentCaller, Paging, Superuser, Viewer, paginate, storage
 from phenomvs_api.errors import responses
 from phenomvs_api.idempotency import created, idempotency, request_digest
-from phenomvs_api.schemas import Page, ProjectCreate, ProjectOut, ProjectUpdate
+from phenomvs_api.schemas import Page, ProjectCreate, ProjectOut, ProjectUpdate, QuotaSet, StorageOut
 
 router = APIRouter(prefix="/projects", tags=["projects"], responses=responses(400, 401, 404, 422))
 
@@ -54,7 +55,8 @@ def get_project(access: Viewer):
     return project_out(access.project, access.role)
 
 
-@router.patch("/{project_id}", summary="Change a project's name, description or layout", response_model=ProjectOut,
+@router.patch("/{project_id}", summary="Change a project's name, description, layout or retention policy",
+              response_model=ProjectOut,
               responses=responses(403, 409))
 def update_project(body: ProjectUpdate, access: Admin, db: DB):
     project = access.project
@@ -83,6 +85,29 @@ def delete_project(access: Admin, db: DB, request: Request):
         store.delete(path)
     store.delete_prefix(f"projects/{project_id}")
     return Response(status_code=204)
+
+
+@router.get("/{project_id}/storage", summary="Storage the project uses, its quota and its retention policy",
+            response_model=StorageOut)
+def get_storage(access: Viewer, db: DB):
+    return _storage_out(db, access.project)
+
+
+@router.put("/{project_id}/quota", summary="Set the project's storage quota (superusers only)",
+            response_model=StorageOut, responses=responses(403))
+def set_quota(project_id: int, body: QuotaSet, who: Superuser, db: DB):
+    project = db.get(Project, project_id)
+    if project is None:
+        raise NotFound(f"project {project_id} not found")
+    project.quota_bytes = body.quota_bytes
+    db.commit()
+    return _storage_out(db, project)
+
+
+def _storage_out(db, project: Project) -> StorageOut:
+    return StorageOut(**project_usage(db, project.id), quota_bytes=project.quota_bytes,
+                      photo_retention_days=project.photo_retention_days,
+                      intermediate_retention_days=project.intermediate_retention_days)
 
 
 def _checked_layout(layout: dict | None) -> dict | None:

@@ -34,6 +34,7 @@ from sqlalchemy.exc import IntegrityError
 from phenomvs.store import chunked
 from phenomvs.store.access import Conflict, get_in_project, project_access
 from phenomvs.store.models import Capture, CaptureSource, Role
+from phenomvs.store.retention import check_quota
 from phenomvs.store.upload_models import ChunkedUpload, ChunkedUploadFile, ChunkedUploadPart, UploadState
 from phenomvs.store.uploads import UploadRejected, UploadTooLarge, safe_name
 from phenomvs_api import intake
@@ -132,6 +133,8 @@ def create_upload(capture_id: int, body: UploadCreate, request: Request, access:
     total = sum(f.size for f in body.files)
     if total > config.max_upload_bytes:
         raise UploadTooLarge(f"the files total {total} bytes, over the limit of {config.max_upload_bytes} bytes")
+    check_quota(db, access.project, total)  # again at commit, with what the capture then holds
+    intake.ensure_disk_space(config.storage_dir, total)  # the parts are staged on the local disk
     declared = [(n, f.size, f.sha256) for n, f in zip(names, body.files)]
     digest = chunked.manifest_digest(declared, body.part_size)
     # Sweep on the way (cheap, and needs no scheduler): idle uploads of every project older than the limit.

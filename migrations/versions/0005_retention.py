@@ -1,0 +1,36 @@
+"""Retention and quotas: per-project policy and quota, and when retention deleted what.
+
+Revision ID: 0005
+Revises: 0004
+Create Date: 2026-12-13
+"""
+
+from __future__ import annotations
+
+import sqlalchemy as sa
+from alembic import op
+
+revision = "0005"
+down_revision = "0004"
+branch_labels = None
+depends_on = None
+
+_PROJECT_COLUMNS = (("quota_bytes", sa.BigInteger()), ("photo_retention_days", sa.Integer()),
+                    ("intermediate_retention_days", sa.Integer()))
+
+
+def upgrade() -> None:
+    for name, kind in _PROJECT_COLUMNS:
+        op.add_column("projects", sa.Column(name, kind, nullable=True))
+    op.add_column("captures", sa.Column("photos_deleted_at", sa.DateTime(timezone=True), nullable=True))
+    op.add_column("jobs", sa.Column("intermediates_deleted_at", sa.DateTime(timezone=True), nullable=True))
+
+
+def downgrade() -> None:
+    with op.batch_alter_table("jobs") as batch:
+        batch.drop_column("intermediates_deleted_at")
+    with op.batch_alter_table("captures") as batch:
+        batch.drop_column("photos_deleted_at")
+    with op.batch_alter_table("projects") as batch:
+        for name, _ in reversed(_PROJECT_COLUMNS):
+            batch.drop_column(name)
