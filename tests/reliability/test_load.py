@@ -111,6 +111,7 @@ def test_200_clients_poll_and_pull_series_while_10_photo_sets_upload_without_err
         kill(server, 15)
         redis.stop()
     if target := os.environ.get("PHENOMVS_LOAD_REPORT"):
+        Path(target).parent.mkdir(parents=True, exist_ok=True)
         Path(target).write_text(json.dumps(result, indent=2))
     assert result["errors"] == 0, result["first_errors"]
     assert result["upload"]["n"] == UPLOADS and groups == [{"upper": 5}] * UPLOADS

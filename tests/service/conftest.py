@@ -120,7 +120,8 @@ def settings(tmp_path: Path, db_url: str) -> ServiceSettings:
     broker = os.environ.get("PHENOMVS_TEST_BROKER_URL") or f"sqla+sqlite:///{tmp_path}/broker.db"
     return ServiceSettings(state_dir=tmp_path, database_url=db_url, broker_url=broker,
                            storage_dir=tmp_path / "storage", max_upload_bytes=4 * MiB, max_image_pixels=2_000_000,
-                           max_images=40, max_zip_entries=12, max_zip_ratio=50)
+                           max_images=40, max_zip_entries=12, max_zip_ratio=50,
+                           webhook_allow_private=True)  # the tests' webhook receivers listen on loopback
 
 
 @pytest.fixture

@@ -155,3 +155,61 @@ def test_a_receiver_that_is_down_ends_in_failed_after_the_retries(live, accounts
     assert len(times) == 3 and gaps[0] >= 0.2 and gaps[1] >= 0.4, gaps  # backoff 0.2 s, doubling
     bad = live.post(f"{API}/projects/{project}/webhooks", headers=h, json={"url": "ftp://example.org/x"})
     assert bad.status_code == 422
+
+
+@pytest.mark.parametrize("address, allow_private, refused", [
+    ("127.0.0.1", False, "this machine"), ("::1", False, "this machine"), ("10.1.2.3", False, "private"),
+    ("192.168.0.7", False, "private"), ("169.254.169.254", False, "link-local"), ("169.254.169.254", True, "link-local"),
+    ("::ffff:127.0.0.1", False, "this machine"), ("0.0.0.0", True, "unicast"), ("224.0.0.1", True, "unicast"),
+    ("100.64.0.1", False, "private"), ("127.0.0.1", True, None), ("10.1.2.3", True, None),
+    ("93.184.215.14", False, None), ("2606:4700::1111", False, None),
+])
+def test_webhook_addresses_that_are_not_public_are_refused(address, allow_private, refused):
+    from phenomvs.store.webhooks import refused_address
+
+    why = refused_address(address, allow_private)
+    assert (why is None) if refused is None else (why is not None and refused in why), why
+
+
+def test_a_webhook_to_a_private_host_is_refused_when_registered_and_when_delivered(settings, sessions, accounts):
+    """Registering: 422 naming the address. Delivering (the host may resolve elsewhere by then): failed at once,
+    no retries, nothing sent."""
+    import dataclasses
+
+    import httpx
+
+    from phenomvs.store.db import transaction
+    from phenomvs.store.models import Project
+    from phenomvs.store.webhook_models import Webhook, WebhookDelivery
+    from phenomvs.store.webhooks import deliver_due
+    from phenomvs_api.app import create_app
+
+    strict = dataclasses.replace(settings, webhook_allow_private=False)
+    owner = accounts.user()
+    with TestClient(create_app(strict), raise_server_exceptions=False) as client:
+        project = client.post(f"{API}/projects", json={"name": "ssrf"}, headers=owner.headers).json()["id"]
+        for url in ("http://127.0.0.1:9/x", "http://localhost:8000/hook", "http://169.254.169.254/latest/meta-data",
+                    "http://[::1]/x", "http://10.0.0.5/x"):
+            answer = client.post(f"{API}/projects/{project}/webhooks", headers=owner.headers, json={"url": url})
+            assert answer.status_code == 422, (url, answer.text)
+            error = answer.json()["error"]
+            assert error["code"] == "webhook_target_refused" and "resolves to" in error["message"], error
+        assert client.get(f"{API}/projects/{project}/webhooks", headers=owner.headers).json()["items"] == []
+
+    receiver = Receiver([])
+    try:
+        with transaction(sessions) as session:
+            hook = Webhook(project_id=session.get(Project, project).id, url=receiver.url, secret="s" * 32,
+                           events=["capture.created"], active=True)
+            session.add(hook)
+            session.flush()
+            session.add(WebhookDelivery(webhook_id=hook.id, project_id=project, event="capture.created",
+                                        event_key="capture.created:1", payload={"capture_id": 1}))
+        with httpx.Client() as http:
+            assert deliver_due(sessions, http, allow_private=False) == 1
+        with sessions() as session:
+            delivery = session.query(WebhookDelivery).one()
+        assert delivery.state == "failed" and delivery.attempts == 1, delivery.last_error
+        assert delivery.last_error.startswith("refused:") and receiver.requests == []
+    finally:
+        receiver.close()

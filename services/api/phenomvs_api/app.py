@@ -13,7 +13,7 @@ from prometheus_client import CollectorRegistry
 from phenomvs.store import jsonlog
 from phenomvs.store.db import make_engine, session_factory
 from phenomvs.store.settings import ServiceSettings
-from phenomvs.store.storage import LocalStorage
+from phenomvs.store.storage import open_storage
 from phenomvs_api import errors, retention
 from phenomvs_api.access_log import AccessLog
 from phenomvs_api.limits import BodyLimit
@@ -75,7 +75,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     app = FastAPI(title="PhenoMVS", version="1", description=DESCRIPTION, lifespan=lifespan,
                   openapi_url=f"{API_PREFIX}/openapi.json", docs_url=f"{API_PREFIX}/docs", redoc_url=None)
     app.state.settings = settings
-    app.state.storage = LocalStorage(settings.storage_dir)
+    app.state.storage = open_storage(settings)  # a local folder, or S3 when STORAGE_URL says s3://
     registry = CollectorRegistry()
     registry.register(metrics.ServiceCollector(app))
     app.state.metrics = registry

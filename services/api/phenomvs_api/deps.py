@@ -21,7 +21,7 @@ from phenomvs.store.access import ProjectAccess, project_access
 from phenomvs.store.db import API_DB_CONCURRENCY
 from phenomvs.store.models import ApiKey, Role, User
 from phenomvs.store.settings import ServiceSettings
-from phenomvs.store.storage import LocalStorage
+from phenomvs.store.storage import Storage
 from phenomvs_api.errors import ApiError
 
 
@@ -29,7 +29,7 @@ def settings(request: Request) -> ServiceSettings:
     return request.app.state.settings
 
 
-def storage(request: Request) -> LocalStorage:
+def storage(request: Request) -> Storage:
     return request.app.state.storage
 
 

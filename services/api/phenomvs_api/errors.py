@@ -20,6 +20,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from phenomvs.errors import CloudFormatError, EmptyCloudError, PhenoMVSError
 from phenomvs.store.access import Conflict, Forbidden, NotFound
+from phenomvs.store.storage import StorageError
 from phenomvs.store.uploads import UnsupportedMedia, UploadRejected, UploadTooLarge
 
 log = logging.getLogger("phenomvs.api")
@@ -72,6 +73,8 @@ def responses(*statuses: int) -> dict[int | str, dict]:
 
 def phenomvs_status(exc: PhenoMVSError) -> tuple[int, str]:
     """HTTP status and error code of a core error."""
+    if isinstance(exc, StorageError):  # the store is down or refuses us: the client's request was fine
+        return 503, exc.code
     if isinstance(exc, NotFound):
         return 404, exc.code
     if isinstance(exc, Forbidden):

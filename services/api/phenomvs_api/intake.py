@@ -26,7 +26,7 @@ from phenomvs.store.access import Conflict
 from phenomvs.store.models import Artifact, Capture, Project
 from phenomvs.store.retention import check_quota, human_bytes
 from phenomvs.store.settings import ServiceSettings
-from phenomvs.store.storage import LocalStorage
+from phenomvs.store.storage import Storage
 from phenomvs.store.uploads import (
     UnsupportedMedia,
     UploadRejected,
@@ -119,7 +119,7 @@ def upload_key(capture: Capture, file: CheckedFile) -> str:
     return f"projects/{capture.project_id}/captures/{capture.id}/{folder}/{file.name}"
 
 
-def store(db: Session, storage: LocalStorage, capture: Capture, files: list[CheckedFile],
+def store(db: Session, storage: Storage, capture: Capture, files: list[CheckedFile],
           max_images: int | None = None) -> list[Artifact]:
     """Move checked files in and add their rows (not committed); on failure, delete what moved."""
     # Names taken among the capture's own uploads (photos, its cloud); a reference cloud is apart.
@@ -160,7 +160,7 @@ def store(db: Session, storage: LocalStorage, capture: Capture, files: list[Chec
         raise
 
 
-def unstore(storage: LocalStorage, rows: list[Artifact]) -> None:
+def unstore(storage: Storage, rows: list[Artifact]) -> None:
     """Delete the files of rows whose transaction did not commit."""
     for row in rows:
         storage.delete(row.path)
@@ -178,7 +178,7 @@ def ensure_disk_space(folder: Path, incoming_bytes: int) -> None:
                        "the administrator", headers={"Retry-After": "60"})
 
 
-def commit_or_unstore(db: Session, storage: LocalStorage, rows: list[Artifact]) -> None:
+def commit_or_unstore(db: Session, storage: Storage, rows: list[Artifact]) -> None:
     """Commit the stored rows; if the commit fails, roll back and delete their files (all or nothing)."""
     try:
         db.commit()

@@ -1,7 +1,8 @@
 """Resumable chunked uploads: the part arithmetic, assembling the parts of a file, and the sweep of stale uploads.
 
 A file of ``size`` bytes is cut into ``ceil(size / part_size)`` parts numbered from 1; every part but the last
-is ``part_size`` bytes. Part ``n`` of file ``i`` is stored at ``<staging_key>/<i>/<n>.part``.
+is ``part_size`` bytes. Part ``n`` of file ``i`` is stored at ``<staging_key>/<i>/<n>.part``, a staging key:
+on this machine's disk with either storage (local folder or S3).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from phenomvs.store.storage import LocalStorage
+from phenomvs.store.storage import Storage
 from phenomvs.store.times import as_utc
 from phenomvs.store.upload_models import ChunkedUpload, UploadState
 
@@ -47,13 +48,13 @@ def manifest_digest(files: list[tuple[str, int, str]], part_size: int) -> str:
     return hashlib.sha256(json.dumps([part_size, files], separators=(",", ":")).encode()).hexdigest()
 
 
-def assemble(storage: LocalStorage, staging_key: str, file_index: int, parts: int, target: Path) -> tuple[int, str]:
+def assemble(storage: Storage, staging_key: str, file_index: int, parts: int, target: Path) -> tuple[int, str]:
     """Concatenate the parts of one file into ``target`` (a single part is moved); returns its size and SHA-256.
     The parts are consumed: a failed check means sending them again."""
     digest, size = hashlib.sha256(), 0
     target.parent.mkdir(parents=True, exist_ok=True)
     if parts == 1:  # one part is the file already: hash it and move it, no copy
-        source = storage.path(part_key(staging_key, file_index, 1))
+        source = storage.local_path(part_key(staging_key, file_index, 1))
         with open(source, "rb") as handle:
             while chunk := handle.read(1 << 20):
                 digest.update(chunk)
@@ -62,7 +63,7 @@ def assemble(storage: LocalStorage, staging_key: str, file_index: int, parts: in
         return size, digest.hexdigest()
     with open(target, "wb") as out:
         for number in range(1, parts + 1):
-            with open(storage.path(part_key(staging_key, file_index, number)), "rb") as handle:
+            with open(storage.local_path(part_key(staging_key, file_index, number)), "rb") as handle:
                 while chunk := handle.read(1 << 20):
                     digest.update(chunk)
                     size += len(chunk)
@@ -70,7 +71,7 @@ def assemble(storage: LocalStorage, staging_key: str, file_index: int, parts: in
     return size, digest.hexdigest()
 
 
-def sweep_stale(session: Session, storage: LocalStorage, older_than_s: float, now: datetime | None = None) -> list[int]:
+def sweep_stale(session: Session, storage: Storage, older_than_s: float, now: datetime | None = None) -> list[int]:
     """Delete uploads not committed and idle for more than ``older_than_s`` seconds (rows and staged parts);
     also the staged parts left by committed or aborted ones. Returns the ids swept; the caller commits."""
     now = now or datetime.now(timezone.utc)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta, timezone
-from pathlib import Path
 
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
@@ -110,20 +109,6 @@ def jobs_due(session: Session, now: datetime) -> list[Job]:
     return [job for job, days in rows if as_utc(job.finished_at) <= now - timedelta(days=days)]
 
 
-def intermediate_files(job_folder: Path, kept: set[Path]) -> list[Path]:
-    """The files under a job's working folder that no artifact names (``kept``: the artifacts' files)."""
-    if not job_folder.is_dir():
-        return []
-    return sorted(p for p in job_folder.rglob("*") if (p.is_file() or p.is_symlink()) and p not in kept)
-
-
-def _remove_empty_folders(folder: Path) -> None:
-    if folder.is_dir():
-        for sub in sorted((p for p in folder.rglob("*") if p.is_dir() and not p.is_symlink()), reverse=True):
-            if not any(sub.iterdir()):
-                sub.rmdir()
-
-
 def sweep(sessions: sessionmaker[Session], storage, now: datetime | None = None) -> SweepReport:
     """Apply every project's retention policy once; rows first, then files (a crash between them leaves
     orphan files, never rows whose files are gone)."""
@@ -144,13 +129,13 @@ def sweep(sessions: sessionmaker[Session], storage, now: datetime | None = None)
 
     with transaction(sessions) as session:
         for job in jobs_due(session, now):
-            folder = storage.path(f"projects/{job.project_id}/jobs/{job.id}")
-            kept = {storage.path(path) for path in session.scalars(select(Artifact.path).where(Artifact.job_id == job.id))}
-            for path in intermediate_files(folder, kept):
-                report.intermediate_files += 1
-                report.intermediate_bytes += path.lstat().st_size
-                path.unlink()
-            _remove_empty_folders(folder)
+            kept = set(session.scalars(select(Artifact.path).where(Artifact.job_id == job.id)))
+            # keys_under lists files (local or S3), not links: a job's inputs/ are links to the uploads.
+            for key, size in list(storage.keys_under(f"projects/{job.project_id}/jobs/{job.id}")):
+                if key not in kept:
+                    storage.delete(key)
+                    report.intermediate_files += 1
+                    report.intermediate_bytes += size
             job.intermediates_deleted_at = now
             report.jobs += 1
     return report

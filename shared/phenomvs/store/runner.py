@@ -3,7 +3,9 @@
 ``run_job_stage`` claims the stage (see :func:`phenomvs.store.jobs.claim_stage`), lays out the
 stage's inputs, runs :func:`phenomvs.pipeline.jobs.run_stage` with a progress callback and a
 cancelation check, stores the outputs under a temporary folder that is renamed when complete,
-and records artifacts and observations in one transaction. A monitor thread writes the heartbeat
+publishes them to the storage (a no-op on a local directory, an upload on S3) and records artifacts
+and observations in one transaction. On S3 the workdir is a fresh local folder per run: the outputs
+of earlier stages, made on any machine, are downloaded into it first, and it is removed at the end. A monitor thread writes the heartbeat
 and progress every :data:`~phenomvs.store.jobs.HEARTBEAT_S` seconds and reads the cancel flag.
 """
 
@@ -30,7 +32,7 @@ from phenomvs.store import jobs
 from phenomvs.store.db import make_engine, session_factory, transaction
 from phenomvs.store.models import Artifact, CaptureSource, Job
 from phenomvs.store.settings import ServiceSettings
-from phenomvs.store.storage import LocalStorage
+from phenomvs.store.storage import StorageError, open_storage
 
 logger = logging.getLogger("phenomvs.worker")
 
@@ -60,7 +62,9 @@ class Runner:
         self.worker = worker or f"{os.uname().nodename}:{os.getpid()}"
         self.engine = make_engine(settings.database_url)
         self.sessions = session_factory(self.engine)
-        self.storage = LocalStorage(settings.storage_dir)
+        self.storage = open_storage(settings)
+        # Uploaded inputs downloaded from a remote store, reused by later jobs on the same capture.
+        self.input_cache = settings.state_dir / "cache"
         # How long a silent worker is trusted with its stage (s); tests shorten it.
         self.stale_after_s = float(os.environ.get("PHENOMVS_STALE_AFTER_S", jobs.STALE_AFTER_S))
         # How long a queued job may sit on an empty queue before its message counts as lost (s); tests shorten it.
@@ -76,32 +80,37 @@ class Runner:
                     following = jobs.next_stage(session.get(Job, job_id)) if claim is jobs.Claim.done else None
                     logger.info("stage %s not run: %s", stage, claim.value, extra={"job_id": job_id})
                     return StageRun(claim, following)
-                job = session.get(Job, job_id)
-                context_data = self._inputs(session, job)
+                plan = self._plan(session, session.get(Job, job_id))
         except TRANSIENT as exc:
             raise TransientError(str(exc)) from exc
 
         logger.info("stage %s started", stage, extra={"job_id": job_id, "stage": stage})
         started = time.monotonic()
         monitor = _Monitor(self, job_id, stage)
-        partial = context_data["workdir"] / f".{stage}.partial-{uuid.uuid4().hex[:8]}"
-        context = StageContext(inputs=context_data["inputs"], workdir=context_data["workdir"],
-                               options=context_data["options"], output=partial,
-                               progress=monitor.report, should_cancel=monitor.canceled)
         monitor.start()
+        partial = workdir = None
         try:
+            # Outside the claim's transaction: on S3, laying out the inputs downloads them.
+            workdir = self.storage.work_dir(plan["prefix"])
+            context_data = self._lay_out(plan, workdir)
+            partial = context_data["workdir"] / f".{stage}.partial-{uuid.uuid4().hex[:8]}"
+            context = StageContext(inputs=context_data["inputs"], workdir=context_data["workdir"],
+                                   options=context_data["options"], output=partial,
+                                   progress=monitor.report, should_cancel=monitor.canceled)
             output = run_stage(stage, context)
             monitor.stop()
             final = context_data["workdir"] / stage
             if final.exists():
                 shutil.rmtree(final)
             os.replace(partial, final)
+            self.storage.publish(f"{context_data['prefix']}/{stage}", final)
             with transaction(self.sessions) as session:
                 job = session.get(Job, job_id, with_for_update=True)
                 if job.worker != self.worker:  # a new worker took over while this one was stalled
                     logger.warning("stage %s finished but the job was taken over", stage, extra={"job_id": job_id})
                     return StageRun(jobs.Claim.busy)
-                artifacts = [self._artifact(job, stage, partial, final, path) for path in output.files]
+                artifacts = [self._artifact(job, stage, context_data["prefix"], partial, final, path)
+                             for path in output.files]
                 following = jobs.complete_stage(session, job, stage, artifacts, output.result,
                                                 time.monotonic() - started)
             logger.info("stage %s finished", stage, extra={"job_id": job_id, "stage": stage})
@@ -109,6 +118,13 @@ class Runner:
         except CanceledError:
             self._end(job_id, lambda s: jobs.cancel_running(s, job_id))
             return StageRun(jobs.Claim.canceled)
+        except StorageError as exc:
+            reason = str(exc)
+            if isinstance(exc, ConnectionError):  # the store did not answer: another try may get through
+                self._end(job_id, lambda s: jobs.release_for_retry(s, job_id, stage, reason))
+                raise TransientError(reason) from exc
+            self._end(job_id, lambda s: jobs.fail_job(s, job_id, "storage", reason, STORAGE_HINT))
+            return StageRun(jobs.Claim.finished)
         except PhenoMVSError as exc:
             message = str(exc)
             self._end(job_id, lambda s: jobs.fail_job(s, job_id, "bad_input", message, _hint(stage)))
@@ -125,7 +141,10 @@ class Runner:
             return StageRun(jobs.Claim.finished)
         finally:
             monitor.stop()
-            shutil.rmtree(partial, ignore_errors=True)
+            if partial is not None:
+                shutil.rmtree(partial, ignore_errors=True)
+            if workdir is not None:
+                self.storage.release_work(workdir)
 
     def _end(self, job_id: int, write) -> None:
         """Record how a stage ended; if the database is away, the orphan sweep runs the stage again."""
@@ -135,33 +154,47 @@ class Runner:
         except TRANSIENT:
             logger.warning("could not record the end of the stage", extra={"job_id": job_id})
 
-    def _inputs(self, session, job: Job) -> dict:
-        """The stage's inputs: the capture's uploads as a folder (photos) or a file (cloud), and the workdir."""
+    def _plan(self, session, job: Job) -> dict:
+        """What the stage reads, from the database: the job's storage prefix and options, whether the capture
+        is of photos, and its uploaded inputs as ``(name, key)`` in upload order."""
         capture = job.capture
-        workdir = self.storage.path(f"projects/{job.project_id}/jobs/{job.id}")
-        workdir.mkdir(parents=True, exist_ok=True)
         kinds = PHOTO_KINDS if capture.source == CaptureSource.photos else CLOUD_KINDS
-        uploads = session.scalars(select(Artifact).where(Artifact.capture_id == capture.id, Artifact.job_id.is_(None),
-                                                         Artifact.kind.in_(kinds))).all()
-        if capture.source == CaptureSource.photos or len(uploads) > 1:
+        rows = session.scalars(select(Artifact).where(Artifact.capture_id == capture.id, Artifact.job_id.is_(None),
+                                                      Artifact.kind.in_(kinds))).all()
+        uploads = [(row.name, row.path) for row in sorted(rows, key=lambda artifact: artifact.id)]
+        return {"prefix": f"projects/{job.project_id}/jobs/{job.id}", "options": parse_options(job.options),
+                "photos": capture.source == CaptureSource.photos, "uploads": uploads}
+
+    def _lay_out(self, plan: dict, workdir: Path) -> dict:
+        """The stage's inputs: the capture's uploads as a folder (photos) or a file (cloud), and the workdir
+        with the outputs of earlier stages (downloaded first where the storage is remote)."""
+        self.storage.materialize(plan["prefix"], workdir)
+        uploads = plan["uploads"]
+        if plan["photos"] or len(uploads) > 1:
             # Photos keep their group folders (upper/, lower/); a fruit's two clouds keep their order (A, B).
             # Links, not copies.
             inputs = workdir / "inputs"
             if inputs.exists():
                 shutil.rmtree(inputs)
-            for index, upload in enumerate(sorted(uploads, key=lambda artifact: artifact.id)):
-                name = upload.name if capture.source == CaptureSource.photos else f"{index}_{upload.name}"
-                link = inputs / name
+            for index, (name, key) in enumerate(uploads):
+                link = inputs / (name if plan["photos"] else f"{index}_{name}")
                 link.parent.mkdir(parents=True, exist_ok=True)
-                link.symlink_to(self.storage.path(upload.path))
+                link.symlink_to(self._local_input(key))
         else:
-            inputs = self.storage.path(uploads[0].path) if uploads else workdir / "no-cloud-uploaded"
-        return {"inputs": inputs, "workdir": workdir, "options": parse_options(job.options)}
+            inputs = self._local_input(uploads[0][1]) if uploads else workdir / "no-cloud-uploaded"
+        return {"inputs": inputs, "workdir": workdir, "prefix": plan["prefix"], "options": plan["options"]}
 
-    def _artifact(self, job: Job, stage: str, partial: Path, final: Path, path: Path) -> Artifact:
+    def _local_input(self, key: str) -> Path:
+        """A local file of an uploaded input; a missing one is the capture's problem, told as such."""
+        try:
+            return self.storage.local_path(key, self.input_cache)
+        except FileNotFoundError:
+            raise PhenoMVSError(f"the uploaded file {key} is missing from storage; upload it again") from None
+
+    def _artifact(self, job: Job, stage: str, prefix: str, partial: Path, final: Path, path: Path) -> Artifact:
         relative = Path(path).relative_to(partial) if Path(path).is_relative_to(partial) else Path(path).name
         stored = final / relative
-        key = stored.relative_to(self.storage.root).as_posix()
+        key = f"{prefix}/{stage}/{Path(relative).as_posix()}"
         kind, media_type = PLANT_OUTPUTS.get(stored.name, (None, None))
         if kind is None:
             kind = {"cloud.ply": "dense_cloud", "report.json": "report", "cameras.json": "cameras"}.get(
@@ -216,6 +249,9 @@ def _sha256(path: Path) -> str:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+STORAGE_HINT = "check STORAGE_URL, the bucket and the credentials of the worker; then rerun the stage"
 
 
 def _hint(stage: str) -> str:

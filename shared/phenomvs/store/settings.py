@@ -3,7 +3,8 @@
 Without any variable set, everything lives under ``PHENOMVS_STATE_DIR`` (default ``./var``):
 an SQLite database, a broker on SQLite (kombu's SQLAlchemy transport, no server needed) and the
 artifact storage directory. ``DATABASE_URL`` and ``BROKER_URL`` switch the same code to Postgres and
-Redis.
+Redis; ``STORAGE_URL=s3://bucket/prefix`` (with ``S3_ENDPOINT_URL`` for MinIO and the like) moves the
+artifacts to an S3-compatible store (docs/storage.md).
 """
 
 from __future__ import annotations
@@ -25,6 +26,17 @@ def _int(name: str, default: int) -> int:
         raise ValueError(f"{name} must be a whole number, got {text!r}") from None
 
 
+def _flag(name: str, default: bool) -> bool:
+    text = os.environ.get(name, "").strip().lower()
+    if text == "":
+        return default
+    if text in {"1", "true", "yes", "on"}:
+        return True
+    if text in {"0", "false", "no", "off"}:
+        return False
+    raise ValueError(f"{name} must be 1/true/yes/on or 0/false/no/off, got {text!r}")
+
+
 @dataclass(frozen=True)
 class ServiceSettings:
     state_dir: Path
@@ -41,6 +53,16 @@ class ServiceSettings:
     #: Longest a job may run; the broker's visibility timeout is set above it.
     job_time_limit_s: int = 6 * 3600
     api_url: str = "http://127.0.0.1:8000"
+    #: Where artifacts are kept: unset or ``file://`` for ``storage_dir``, ``s3://bucket/prefix`` for S3.
+    storage_url: str | None = None
+    #: The S3 API's URL for a store other than AWS (MinIO, Ceph, moto); None for AWS itself.
+    s3_endpoint_url: str | None = None
+    #: Downloads from S3: True answers 307 to a presigned URL, False streams the object through the API.
+    s3_redirect_downloads: bool = True
+    #: How long a presigned download URL stays valid (seconds).
+    s3_presign_s: int = 300
+    #: Webhooks may go to this machine and private networks (a lab's own receivers); else public hosts only.
+    webhook_allow_private: bool = False
 
     @classmethod
     def from_env(cls) -> ServiceSettings:
@@ -57,4 +79,9 @@ class ServiceSettings:
             max_zip_ratio=_int("PHENOMVS_MAX_ZIP_RATIO", cls.max_zip_ratio),
             job_time_limit_s=_int("PHENOMVS_JOB_TIME_LIMIT_S", cls.job_time_limit_s),
             api_url=os.environ.get("PHENOMVS_API_URL", cls.api_url),
+            storage_url=os.environ.get("STORAGE_URL") or None,
+            s3_endpoint_url=os.environ.get("S3_ENDPOINT_URL") or None,
+            s3_redirect_downloads=_flag("S3_REDIRECT_DOWNLOADS", cls.s3_redirect_downloads),
+            s3_presign_s=_int("S3_PRESIGN_S", cls.s3_presign_s),
+            webhook_allow_private=_flag("PHENOMVS_WEBHOOK_ALLOW_PRIVATE", cls.webhook_allow_private),
         )

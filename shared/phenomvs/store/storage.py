@@ -1,8 +1,11 @@
-"""Artifact storage on a local directory.
+"""Artifact storage on a local directory, and :func:`open_storage`, which picks it or S3 from the settings.
 
 Keys are relative POSIX paths (``projects/3/captures/12/photos/upper/img_001.jpg``). A file is
 written under a temporary name beside its final one and renamed when complete, so a reader never
 sees half a file and a rerun that dies midway leaves nothing under the final name.
+
+Keys under ``tmp/`` (:data:`STAGING_PREFIX`) are staging: uploads being received and checked. They are on
+the local disk with either storage; see :mod:`phenomvs.store.s3` and docs/storage.md.
 """
 
 from __future__ import annotations
@@ -15,9 +18,26 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
-from typing import BinaryIO
+from typing import TYPE_CHECKING, BinaryIO, Union
 
 from phenomvs.errors import PhenoMVSError
+
+if TYPE_CHECKING:
+    from phenomvs.store.s3 import S3Storage
+    from phenomvs.store.settings import ServiceSettings
+
+#: Keys of staging (uploads not yet checked): always on the local disk, never in an object store.
+STAGING_PREFIX = "tmp/"
+
+
+def is_staging_key(key: str) -> bool:
+    return key.startswith(STAGING_PREFIX)
+
+
+class StorageError(PhenoMVSError):
+    """The storage cannot be used: missing bucket, refused credentials, unreachable endpoint."""
+
+    code = "storage_unavailable"
 
 
 @dataclass(frozen=True)
@@ -27,7 +47,25 @@ class StoredFile:
     sha256: str
 
 
+def write_chunks(storage, key: str, chunks, max_bytes: int | None = None) -> StoredFile:
+    """Write byte chunks through ``storage.open_write(key)`` (which keeps nothing if this raises), with their
+    size and SHA-256; past ``max_bytes`` it raises."""
+    digest, size = hashlib.sha256(), 0
+    with storage.open_write(key) as handle:
+        for chunk in chunks:
+            size += len(chunk)
+            if max_bytes is not None and size > max_bytes:
+                raise PhenoMVSError(f"{PurePosixPath(key).name}: larger than the limit of {max_bytes} bytes")
+            digest.update(chunk)
+            handle.write(chunk)
+    return StoredFile(key, size, digest.hexdigest())
+
+
 class LocalStorage:
+    """Every object is a file under ``root``; a job works in its own folder there, so nothing is copied."""
+
+    is_remote = False
+
     def __init__(self, root: Path) -> None:
         self.root = Path(root).resolve()
         self.root.mkdir(parents=True, exist_ok=True)
@@ -56,15 +94,7 @@ class LocalStorage:
 
     def put_stream(self, key: str, chunks, max_bytes: int | None = None) -> StoredFile:
         """Store an iterable of byte chunks under ``key``; over ``max_bytes`` nothing is kept."""
-        digest, size = hashlib.sha256(), 0
-        with self.open_write(key) as handle:
-            for chunk in chunks:
-                size += len(chunk)
-                if max_bytes is not None and size > max_bytes:
-                    raise PhenoMVSError(f"{PurePosixPath(key).name}: larger than the limit of {max_bytes} bytes")
-                digest.update(chunk)
-                handle.write(chunk)
-        return StoredFile(key, size, digest.hexdigest())
+        return write_chunks(self, key, chunks, max_bytes)
 
     def put_file(self, key: str, source: Path) -> StoredFile:
         with open(source, "rb") as handle:
@@ -85,15 +115,83 @@ class LocalStorage:
         if folder.is_dir():
             shutil.rmtree(folder)
 
-    def ok(self) -> bool:
-        """Whether the storage root is writable (for ``/readyz``)."""
+    def problem(self) -> str | None:
+        """Why the storage root is not writable (one line), None when it is (for ``/readyz``)."""
         probe = self.root / f".probe-{uuid.uuid4().hex}"
         try:
             probe.write_bytes(b"ok")
             probe.unlink()
-            return True
-        except OSError:
-            return False
+            return None
+        except OSError as exc:
+            return f"the storage folder {self.root} is not writable ({exc.strerror or exc})"
+
+    def ok(self) -> bool:
+        return self.problem() is None
+
+    # Reading, for code that serves both storages (downloads, workers).
+
+    def open_range(self, key: str, start: int = 0, length: int | None = None) -> Iterator[bytes]:
+        """The bytes of ``key`` from ``start``, ``length`` of them (all to the end when None), in chunks."""
+        with open(self.path(key), "rb") as handle:
+            handle.seek(start)
+            left = length
+            while left is None or left > 0:
+                chunk = handle.read(1 << 20 if left is None else min(1 << 20, left))
+                if not chunk:
+                    break
+                if left is not None:
+                    left -= len(chunk)
+                yield chunk
+
+    def read_bytes(self, key: str) -> bytes:
+        return self.path(key).read_bytes()
+
+    def keys_under(self, prefix: str) -> Iterator[tuple[str, int]]:
+        """``(key, size in bytes)`` of every file under the folder key ``prefix`` (links, such as a job's
+        ``inputs/``, are not objects of their own and are left out)."""
+        folder = self.path(prefix)
+        if folder.is_dir():
+            for file in sorted(folder.rglob("*")):
+                if file.is_file() and not file.is_symlink():
+                    yield file.relative_to(self.root).as_posix(), file.stat().st_size
+
+    def fetch(self, key: str, destination: Path) -> Path:
+        """Copy ``key`` to the local file ``destination``."""
+        destination = Path(destination)
+        destination.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(self.path(key), destination)
+        return destination
+
+    def local_path(self, key: str, cache_dir: Path | None = None) -> Path:
+        """A local file with the content of ``key``: the file itself (``cache_dir`` is for remote storage)."""
+        path = self.path(key)
+        if not path.is_file():
+            raise FileNotFoundError(key)
+        return path
+
+    def presigned_url(self, key: str, seconds: int, filename: str | None = None,
+                      media_type: str | None = None) -> str | None:
+        """None: a local file has no URL of its own; the API streams it."""
+        return None
+
+    # Job working directories: a worker builds its outputs in place, so they are stored as they are made.
+
+    def work_dir(self, prefix: str) -> Path:
+        """The job's folder in the storage itself (it holds the outputs of its earlier stages)."""
+        folder = self.path(prefix)
+        folder.mkdir(parents=True, exist_ok=True)
+        return folder
+
+    def materialize(self, prefix: str, folder: Path) -> int:
+        """Nothing to do: :meth:`work_dir` already holds the stored objects."""
+        return 0
+
+    def publish(self, prefix: str, folder: Path) -> int:
+        """Nothing to do: ``folder`` is where the objects of ``prefix`` are stored."""
+        return 0
+
+    def release_work(self, folder: Path) -> None:
+        """Nothing to do: the work folder is the stored one."""
 
     def move_in(self, key: str, source: Path) -> StoredFile:
         """Move the local file ``source`` (on the same file system, e.g. a staging folder under the root)
@@ -115,3 +213,22 @@ class LocalStorage:
         folder = self.path(key)
         folder.mkdir(parents=True)
         return key, folder
+
+
+Storage = Union[LocalStorage, "S3Storage"]
+
+
+def open_storage(settings: ServiceSettings) -> Storage:
+    """The storage named by ``settings.storage_url``: unset or ``file://`` -> :class:`LocalStorage` on
+    ``storage_dir``; ``s3://bucket/prefix`` -> :class:`~phenomvs.store.s3.S3Storage` on
+    ``s3_endpoint_url`` (AWS when unset), with staging and workdirs in ``storage_dir`` on this machine."""
+    url = (settings.storage_url or "").strip()
+    if not url or url.startswith("file://"):
+        root = Path(url[len("file://"):]) if url.startswith("file://") and len(url) > len("file://") else None
+        return LocalStorage(root or settings.storage_dir)
+    if url.startswith("s3://"):
+        from phenomvs.store.s3 import S3Storage, parse_s3_url
+
+        bucket, prefix = parse_s3_url(url)
+        return S3Storage(bucket, prefix, local_root=settings.storage_dir, endpoint_url=settings.s3_endpoint_url)
+    raise PhenoMVSError(f"STORAGE_URL {url!r}: use s3://bucket/prefix or file:///a/folder (or leave it unset)")

@@ -10,20 +10,31 @@ A delivery is ``POST <url>`` with a JSON body ``{"id", "event", "project_id", "c
 ``X-PhenoMVS-Signature: sha256=<hex HMAC-SHA256 of the raw body with the webhook's secret>``. A 2xx answer
 delivers it; anything else (or no answer within ``TIMEOUT_S``) is retried after ``backoff_s * 2**(tries-1)``
 seconds (capped at ``MAX_BACKOFF_S``), and the delivery fails after ``MAX_ATTEMPTS`` tries.
+
+A webhook URL is a request the server makes on a user's behalf, so it may not point where the user could
+not go (server-side request forgery): a host that resolves to this machine, a private network, a
+link-local address (cloud metadata endpoints live at 169.254.169.254) or any other non-public address is
+refused, when the webhook is registered and again before every delivery (DNS may change in between).
+``allow_private`` (``PHENOMVS_WEBHOOK_ALLOW_PRIVATE=1``) admits loopback and private networks, for a lab
+whose receivers are on its own network; link-local, multicast and unspecified addresses stay refused.
 """
 
 from __future__ import annotations
 
 import hashlib
 import hmac
+import ipaddress
 import json
+import socket
 import time
 from datetime import datetime, timedelta, timezone
+from urllib.parse import urlsplit
 
 from sqlalchemy import select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
+from phenomvs.errors import PhenoMVSError
 from phenomvs.store.models import Capture, Job, JobState
 from phenomvs.store.times import as_utc
 from phenomvs.store.webhook_models import Webhook, WebhookDelivery
@@ -43,6 +54,48 @@ def utcnow() -> datetime:
 
 def _iso(moment: datetime | None) -> str | None:
     return None if moment is None else as_utc(moment).isoformat().replace("+00:00", "Z")
+
+
+class TargetRefused(PhenoMVSError):
+    """A webhook URL whose host is not a public address (see the module's notes on request forgery)."""
+
+    code = "webhook_target_refused"
+
+
+def refused_address(address: str, allow_private: bool = False) -> str | None:
+    """Why the IP ``address`` may not receive webhooks, or None when it may."""
+    ip = ipaddress.ip_address(address)
+    if isinstance(ip, ipaddress.IPv6Address) and ip.ipv4_mapped is not None:
+        ip = ip.ipv4_mapped
+    if ip.is_link_local:
+        return "a link-local address"
+    if ip.is_multicast or ip.is_unspecified:
+        return "not a unicast address"
+    if allow_private and (ip.is_loopback or ip.is_private):
+        return None
+    if ip.is_loopback:
+        return "this machine"
+    if ip.is_private or ip.is_reserved or not ip.is_global:
+        return "a private or reserved address"
+    return None
+
+
+def check_target(url: str, allow_private: bool = False) -> None:
+    """Raise :class:`TargetRefused` unless every address the URL's host resolves to may receive webhooks."""
+    parts = urlsplit(url)
+    if parts.scheme not in ("http", "https") or not parts.hostname:
+        raise TargetRefused(f"{url!r} is not an http(s) URL with a host")
+    try:
+        infos = socket.getaddrinfo(parts.hostname, parts.port or (443 if parts.scheme == "https" else 80),
+                                   type=socket.SOCK_STREAM)
+    except (socket.gaierror, UnicodeError) as exc:
+        raise TargetRefused(f"the webhook host {parts.hostname!r} does not resolve ({exc})") from None
+    for info in infos:
+        address = info[4][0]
+        if (why := refused_address(address, allow_private)) is not None:
+            raise TargetRefused(f"the webhook host {parts.hostname!r} resolves to {address}, {why}: webhooks go "
+                                "to public addresses only (PHENOMVS_WEBHOOK_ALLOW_PRIVATE=1 admits the lab's own "
+                                "network)")
 
 
 def sign(secret: str, body: bytes) -> str:
@@ -121,8 +174,10 @@ def _claim(session: Session, delivery_id: int, attempts: int, now: datetime) -> 
 
 
 def deliver_due(sessions: sessionmaker[Session], http, *, backoff_s: float = BACKOFF_S,
-                max_attempts: int = MAX_ATTEMPTS, limit: int = 50) -> int:
-    """Try every due delivery once through ``http`` (an ``httpx.Client``); returns how many were tried."""
+                max_attempts: int = MAX_ATTEMPTS, limit: int = 50, allow_private: bool = False) -> int:
+    """Try every due delivery once through ``http`` (an ``httpx.Client``); returns how many were tried.
+
+    A delivery whose host now resolves to a refused address fails at once, without retries."""
     now = utcnow()
     with sessions() as session:
         due = list(session.execute(select(WebhookDelivery.id, WebhookDelivery.attempts).where(
@@ -140,12 +195,15 @@ def deliver_due(sessions: sessionmaker[Session], http, *, backoff_s: float = BAC
                        "X-PhenoMVS-Event": delivery.event, "X-PhenoMVS-Delivery": str(delivery.id),
                        "X-PhenoMVS-Signature": sign(hook.secret, body)}
             started = time.monotonic()
-            status, error = None, None
+            status, error, refused = None, None, False
             try:
+                check_target(hook.url, allow_private)
                 response = http.post(hook.url, content=body, headers=headers, timeout=TIMEOUT_S)
                 status = response.status_code
                 if not 200 <= status < 300:
                     error = f"HTTP {status}: {response.text[:200]}"
+            except TargetRefused as exc:
+                error, refused = f"refused: {exc}"[:300], True
             except Exception as exc:  # noqa: BLE001 - any failure to reach the receiver is a failed try
                 error = f"{exc.__class__.__name__}: {exc}"[:300]
             tried += 1
@@ -156,7 +214,7 @@ def deliver_due(sessions: sessionmaker[Session], http, *, backoff_s: float = BAC
                 "seconds": round(time.monotonic() - started, 3)}]
             if error is None:
                 delivery.state, delivery.delivered_at = "delivered", utcnow()
-            elif delivery.attempts >= max_attempts:
+            elif refused or delivery.attempts >= max_attempts:
                 delivery.state = "failed"
             else:
                 wait = min(backoff_s * 2 ** (delivery.attempts - 1), MAX_BACKOFF_S)
@@ -169,9 +227,9 @@ class Dispatcher:
     """One pass of collecting and delivering, with its own watermark; run it every few seconds."""
 
     def __init__(self, sessions: sessionmaker[Session], http, *, backoff_s: float = BACKOFF_S,
-                 max_attempts: int = MAX_ATTEMPTS, lookback_s: float = 24 * 3600) -> None:
+                 max_attempts: int = MAX_ATTEMPTS, lookback_s: float = 24 * 3600, allow_private: bool = False) -> None:
         self.sessions, self.http = sessions, http
-        self.backoff_s, self.max_attempts = backoff_s, max_attempts
+        self.backoff_s, self.max_attempts, self.allow_private = backoff_s, max_attempts, allow_private
         self.since = utcnow() - timedelta(seconds=lookback_s)
 
     def run_once(self) -> int:
@@ -180,4 +238,5 @@ class Dispatcher:
             collect(session, self.since)
         # A margin for rows written just before the scan whose transaction committed after it.
         self.since = scanned_at - timedelta(seconds=60)
-        return deliver_due(self.sessions, self.http, backoff_s=self.backoff_s, max_attempts=self.max_attempts)
+        return deliver_due(self.sessions, self.http, backoff_s=self.backoff_s, max_attempts=self.max_attempts,
+                           allow_private=self.allow_private)

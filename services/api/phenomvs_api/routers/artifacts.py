@@ -1,4 +1,8 @@
-"""Artifacts: every stored file (uploads and stage outputs), listed and downloaded with HTTP Range and ETag."""
+"""Artifacts: every stored file (uploads and stage outputs), listed and downloaded with HTTP Range and ETag.
+
+On S3 a download answers ``307`` to a presigned URL of the object (the bytes do not pass through the API),
+unless ``S3_REDIRECT_DOWNLOADS=0``: then the API streams the object, Range included, as it does a local file.
+"""
 
 from __future__ import annotations
 
@@ -6,19 +10,18 @@ import re
 from typing import Annotated
 
 from fastapi import APIRouter, Header, Request, Response
-from fastapi.responses import StreamingResponse
+from fastapi.responses import RedirectResponse, StreamingResponse
 from sqlalchemy import select
 
 from phenomvs.store.access import NotFound, get_in_project
 from phenomvs.store.models import Artifact, Job
-from phenomvs_api.deps import DB, Paging, Viewer, paginate, storage
+from phenomvs_api.deps import DB, Paging, Viewer, paginate, settings, storage
 from phenomvs_api.errors import ApiError, responses
 from phenomvs_api.routers.captures import artifact_out
 from phenomvs_api.schemas import ArtifactOut, Page
 
 router = APIRouter(tags=["artifacts"], responses=responses(400, 401, 404, 422))
 _RANGE = re.compile(r"^bytes=(\d*)-(\d*)$")
-CHUNK = 1 << 16
 
 
 @router.get("/projects/{project_id}/jobs/{job_id}/artifacts", summary="List a job's outputs",
@@ -61,18 +64,6 @@ def byte_range(header: str | None, size: int) -> tuple[int, int] | None:
     return start, end
 
 
-def _file_chunks(path, start: int, length: int):
-    with open(path, "rb") as handle:
-        handle.seek(start)
-        left = length
-        while left > 0:
-            chunk = handle.read(min(CHUNK, left))
-            if not chunk:
-                break
-            left -= len(chunk)
-            yield chunk
-
-
 # The file goes out as its own media type (image/jpeg, application/ply, application/json ...): any type.
 _ANY_FILE = {"*/*": {"schema": {"type": "string", "format": "binary"}}}
 _DOWNLOAD = {**responses(416), 200: {"content": _ANY_FILE, "description": "the whole file, as its own media type"},
@@ -91,16 +82,22 @@ def download_artifact(artifact_id: int, request: Request, access: Viewer, db: DB
                       if_none_match: Annotated[str | None, Header()] = None,
                       if_range: Annotated[str | None, Header()] = None):
     artifact = get_in_project(db, Artifact, artifact_id, access.project.id, "artifact")
-    path = storage(request).path(artifact.path)
-    if not path.is_file():
-        raise NotFound(f"the file of artifact {artifact_id} is missing from storage")
-    size = path.stat().st_size
+    store, config = storage(request), settings(request)
+    try:
+        size = store.size(artifact.path)
+    except FileNotFoundError:
+        raise NotFound(f"the file of artifact {artifact_id} is missing from storage") from None
     etag = f'"{artifact.sha256}"'
     filename = artifact.name.rsplit("/", 1)[-1]
     headers = {"ETag": etag, "Accept-Ranges": "bytes", "Cache-Control": "private, max-age=0",
                "Content-Disposition": f"attachment; filename=\"{filename}\""}
     if if_none_match and (if_none_match.strip() == "*" or etag in [t.strip() for t in if_none_match.split(",")]):
         return Response(status_code=304, headers=headers)
+    if request.method == "GET" and config.s3_redirect_downloads:
+        # 307 keeps the method and the Range header on the way to the store, which answers 206 itself.
+        url = store.presigned_url(artifact.path, config.s3_presign_s, filename, artifact.media_type)
+        if url is not None:
+            return RedirectResponse(url, status_code=307, headers={"ETag": etag, "Cache-Control": "no-store"})
     wanted = byte_range(range_, size) if (not if_range or if_range.strip() == etag) else None
     if wanted is None:
         start, end, status = 0, size - 1, 200
@@ -111,5 +108,5 @@ def download_artifact(artifact_id: int, request: Request, access: Viewer, db: DB
     headers["Content-Length"] = str(length)
     if request.method == "HEAD":
         return Response(status_code=status, headers=headers, media_type=artifact.media_type)
-    return StreamingResponse(_file_chunks(path, start, length), status_code=status, headers=headers,
+    return StreamingResponse(store.open_range(artifact.path, start, length), status_code=status, headers=headers,
                              media_type=artifact.media_type)

@@ -40,11 +40,17 @@ def _broker(request: Request) -> Check:
         return Check(ok=False, detail=" ".join(str(exc).split())[:200])
 
 
+def _storage(request: Request) -> Check:
+    """The storage accepts writes (a local folder) or its bucket answers (S3), with why not."""
+    problem = request.app.state.storage.problem()
+    return Check(ok=problem is None, detail=problem)
+
+
 @router.get("/readyz", summary="Readiness: database, broker and storage answer (503 when one does not)",
             response_model=Ready, responses={503: {"model": Ready, "description": "a dependency is down"}})
 def readyz(request: Request):
     checks = {"database": _database(request), "broker": _broker(request),
-              "storage": Check(ok=request.app.state.storage.ok())}
+              "storage": _storage(request)}
     ready = Ready(ok=all(c.ok for c in checks.values()), checks=checks)
     if not ready.ok:
         log.warning("not ready: %s", {k: c.detail or c.ok for k, c in checks.items() if not c.ok})

@@ -39,10 +39,9 @@ def job_traits(job_id: int, request: Request, access: Viewer, db: DB):
                          .order_by(Artifact.id.desc()).limit(1))
     if artifact is None:
         raise NotFound(f"job {job.id} has no traits yet (it is {job.state.value})")
-    path = storage(request).path(artifact.path)
     try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
+        return json.loads(storage(request).read_bytes(artifact.path))
+    except (OSError, ValueError):  # FileNotFoundError is an OSError
         raise NotFound(f"the traits file of job {job.id} is missing or unreadable") from None
 
 

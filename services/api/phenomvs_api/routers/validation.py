@@ -200,9 +200,9 @@ def reference_report(capture_id: int, request: Request, access: Viewer, db: DB,
                                                          ReferenceValidation.cloud_artifact_id == cloud.id))
     if cached is not None and not refresh:
         return _report(capture.id, reference, cloud, cached.metrics, cached.created_at, True)
-    store = storage(request)
-    metrics = to_jsonable(validate_cloud(read_cloud(store.path(reference.path)), read_cloud(store.path(cloud.path))),
-                          digits=12)
+    store, cache = storage(request), settings(request).state_dir / "cache"
+    metrics = to_jsonable(validate_cloud(read_cloud(store.local_path(reference.path, cache)),
+                                         read_cloud(store.local_path(cloud.path, cache))), digits=12)
     now = utcnow()
     if cached is not None:
         cached.metrics, cached.created_at = metrics, now

@@ -15,15 +15,15 @@ import secrets
 from datetime import datetime
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, FastAPI, Query
+from fastapi import APIRouter, FastAPI, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from pydantic import BaseModel, Field, field_validator
 from sqlalchemy import func, select
 
 from phenomvs.store.access import get_in_project
 from phenomvs.store.webhook_models import Webhook, WebhookDelivery
-from phenomvs.store.webhooks import BACKOFF_S, MAX_ATTEMPTS, Dispatcher
-from phenomvs_api.deps import DB, Admin, Paging, paginate
+from phenomvs.store.webhooks import BACKOFF_S, MAX_ATTEMPTS, Dispatcher, check_target
+from phenomvs_api.deps import DB, Admin, Paging, paginate, settings
 from phenomvs_api.errors import responses
 from phenomvs_api.schemas import Page
 
@@ -84,7 +84,8 @@ def _out(db, hook: Webhook, model=WebhookOut, **extra):
 
 
 @router.post("", status_code=201, response_model=WebhookCreated, summary="Register a webhook")
-def create_webhook(body: WebhookCreate, access: Admin, db: DB):
+def create_webhook(body: WebhookCreate, request: Request, access: Admin, db: DB):
+    check_target(body.url, settings(request).webhook_allow_private)
     secret = body.secret or secrets.token_urlsafe(32)
     hook = Webhook(project_id=access.project.id, url=body.url, secret=secret, events=sorted(set(body.events)),
                    active=True, created_by=access.user.id)
@@ -145,7 +146,8 @@ async def dispatcher_task(app: FastAPI) -> None:
     backoff = float(getattr(app.state, "webhook_backoff_s", BACKOFF_S))
     with httpx.Client(follow_redirects=False) as http:
         dispatcher = Dispatcher(app.state.sessions, http, backoff_s=backoff,
-                                max_attempts=int(getattr(app.state, "webhook_max_attempts", MAX_ATTEMPTS)))
+                                max_attempts=int(getattr(app.state, "webhook_max_attempts", MAX_ATTEMPTS)),
+                                allow_private=app.state.settings.webhook_allow_private)
         while True:
             try:
                 await run_in_threadpool(dispatcher.run_once)
