@@ -1,7 +1,8 @@
 """Benchmark of the calibrated-rig path (phenomvs.rig): the real TomatoWUR cabinet views and the rig twin.
 
-    .venv/bin/python bench/bench_rig.py            # both (about 4 minutes on 2 cores)
+    .venv/bin/python bench/bench_rig.py            # both (about 5 minutes on 2 cores)
     .venv/bin/python bench/bench_rig.py --quick    # coarser voxels, no leave-one-out
+    .venv/bin/python bench/bench_rig.py --quick --no-real   # the twin only
 
 Real set (``../shared/data/tomatowur_marvin_views``, 11 photos, HALCON calibration): time per stage,
 per-view IoU of the pole-free cloud's projection with the annotated plant pixels and the share of
@@ -9,7 +10,10 @@ annotated stem pixels covered; the same for leave-one-view-out carving (the held
 not used, so its score is a true test of the geometry); the pole filter against the pole pixels;
 plant height / width / depth. Rig twin (stage-4 twin, 15 cameras in 3 rings, division-model lenses,
 white background): Chamfer distance and F-score of the carved cloud to the true plant mesh, and traits
-beside the truth. Writes bench/results/rig.json and prints Markdown for docs/benchmarks.md.
+beside the truth. Both sets also with the dense stage (``RigOptions(dense=True)``: SGBM + fusion
+inside the hull, :mod:`phenomvs.rig.dense`): the cloud the pipeline kept, and the dense cloud itself
+(``dense.ply``) scored the same way, used or not. Writes bench/results/rig.json and prints Markdown for
+docs/benchmarks.md.
 """
 
 from __future__ import annotations
@@ -68,6 +72,12 @@ def bench_real(voxel: float, leave_one_out: bool) -> dict | None:
     labs = [np.asarray(Image.open(labels / p.name)) for _, p in pairs]
     out["silhouette_iou"] = {c.name: round(iou(s, np.isin(lab, (1, 2, 3, 4)), lab != 255), 4)
                              for (c, _), s, lab in zip(pairs, sils, labs)}
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        dense = reconstruct_rig(photos, rig, tmp, RigOptions(photos="*cam_??.png", voxel=voxel, labels_dir=str(labels),
+                                                             traits=False, dense=True))
+        dense_total = time.perf_counter() - start
+        out["dense"] = dense_variant(dense.report, dense_total, Path(tmp) / "dense.ply", dense.rig_path, labs, voxel)
     if leave_one_out:
         bounds = np.asarray(rep["carve"]["bounds_m"])
         loo = {}
@@ -82,9 +92,32 @@ def bench_real(voxel: float, leave_one_out: bool) -> dict | None:
     return out
 
 
+def dense_variant(rep: dict, total: float, dense_path: Path, rig_path: Path, labels: list, voxel: float,
+                  truth: np.ndarray | None = None) -> dict:
+    """The dense run's numbers: its report's dense stage, time, and the dense cloud (``dense.ply``) itself
+    projected against the labels (and, with ``truth`` (N, 3), its distances to the true surface)."""
+    from phenomvs.cloud.io import read_cloud
+    from phenomvs.evaluate import cloud_distances
+    from phenomvs.rig.evaluate import score_views
+    from phenomvs.rig.io import read_rig
+
+    out = {"seconds": rep["seconds"], "seconds_total": round(total, 2), "stage": rep.get("dense"),
+           "kept_projection": rep.get("evaluate", {}).get("cloud_with_pole", {}).get("mean")}
+    if dense_path.exists():
+        points = read_cloud(dense_path).points  # the gravity frame of the run, as its rig.yaml
+        cams = list(read_rig(rig_path))
+        out["dense_cloud_projection"] = score_views(points, cams, labels, voxel, plant_classes=(1, 2, 3, 4))["mean"]
+        if truth is not None:
+            above = points[points[:, 2] > voxel]
+            out["dense_cloud_distances"] = {f"{int(t * 1000)}mm": cloud_distances(above, truth, threshold=t).as_dict()
+                                            for t in (0.005, 0.01)} if len(above) else None
+    return out
+
+
 def bench_twin(voxel: float, width: int, height: int) -> dict:
     from phenomvs.cloud.io import read_cloud
     from phenomvs.evaluate import cloud_distances
+    from phenomvs.rig.io import read_rig
     from phenomvs.rig.pipeline import RigOptions, reconstruct_rig
     from phenomvs.synth import make_twin
     from phenomvs.synth.rig_capture import cabinet_rig, plant_surface_points, render_rig_capture
@@ -101,15 +134,28 @@ def bench_twin(voxel: float, width: int, height: int) -> dict:
                                  RigOptions(voxel=voxel, labels_dir=str(cap.label_dir)))
         total = time.perf_counter() - start
         cloud = read_cloud(result.plant_path)
+        truth = plant_surface_points(twin.mesh, 200_000)
+        from PIL import Image
+
+        labels = [np.asarray(Image.open(cap.label_dir / f"{c.name}.png")) for c in read_rig(result.rig_path)]
+        start = time.perf_counter()
+        dense = reconstruct_rig(cap.image_dir, cap.rig_path, Path(tmp) / "dense",
+                                RigOptions(voxel=voxel, labels_dir=str(cap.label_dir), traits=False, dense=True))
+        dense_total = time.perf_counter() - start
+        dense_out = dense_variant(dense.report, dense_total, Path(tmp) / "dense" / "dense.ply", dense.rig_path, labels,
+                                  voxel, truth)
+        kept = read_cloud(dense.plant_path).points
+        kept = kept[kept[:, 2] > voxel]
+        dense_out["kept_cloud_distances"] = {f"{int(t * 1000)}mm": cloud_distances(kept, truth, threshold=t).as_dict()
+                                             for t in (0.005, 0.01)}
     above = cloud.points[cloud.points[:, 2] > voxel]  # the soil (z = 0) and pot are not plant
-    truth = plant_surface_points(twin.mesh, 200_000)
     dist = {f"{int(t * 1000)}mm": cloud_distances(above, truth, threshold=t).as_dict() for t in (0.005, 0.01)}
     rep = result.report
     traits = rep.get("traits", {})
     return {"voxel_m": voxel, "image_size": [width, height], "cameras": len(rig), "render_seconds": round(render_s, 2),
             "seconds": rep["seconds"], "seconds_total": round(total, 2), "distances": dist,
             "projection": rep["evaluate"]["plant_without_pole"]["mean"], "pole_found": rep["pole"]["found"],
-            "traits": {k: [traits.get(k), twin.truth.get(k)] for k in TRAITS}}
+            "traits": {k: [traits.get(k), twin.truth.get(k)] for k in TRAITS}, "dense": dense_out}
 
 
 def markdown(real: dict | None, twin: dict) -> str:
@@ -153,15 +199,56 @@ def markdown(real: dict | None, twin: dict) -> str:
     for k, (got, want) in twin["traits"].items():
         fmt = (lambda v: f"{v:.3f}" if isinstance(v, float) else str(v))
         lines.append(f"| {k} | {fmt(got)} | {fmt(want)} |")
+    lines += ["", *dense_markdown(real, twin)]
     return "\n".join(lines)
+
+
+def dense_markdown(real: dict | None, twin: dict) -> list[str]:
+    """Hull against dense, side by side (twin: distances to the true surface; both: projection IoU)."""
+    dense = twin.get("dense") or {}
+    stage = dense.get("stage") or {}
+    lines = ["### Calibrated rig: visual hull against the dense stage (`RigOptions(dense=True)`)", "",
+             f"Twin: the dense stage {stage.get('cloud', 'did not run')}; matching {stage.get('matching')}.", "",
+             "| twin cloud | points | Chamfer | precision @5 mm | recall @5 mm | F @5 mm | precision @10 mm | "
+             "F @10 mm | seconds |", "|---|---|---|---|---|---|---|---|---|"]
+
+    def row(name, dist, points, seconds):
+        if not dist:
+            return f"| {name} | {points} | - | - | - | - | - | - | {seconds} |"
+        d5, d10 = dist["5mm"], dist["10mm"]
+        return (f"| {name} | {points} | {d5['chamfer'] * 1000:.1f} mm | {d5['precision']:.3f} | {d5['recall']:.3f} | "
+                f"{d5['f_score']:.3f} | {d10['precision']:.3f} | {d10['f_score']:.3f} | {seconds} |")
+
+    lines.append(row("visual hull", twin["distances"], "-", twin["seconds_total"]))
+    lines.append(row("dense cloud (dense.ply)", dense.get("dense_cloud_distances"), stage.get("points", 0),
+                     dense.get("seconds_total")))
+    lines.append(row("kept by the dense run", dense.get("kept_cloud_distances"), "-", dense.get("seconds_total")))
+    if real is not None and real.get("dense"):
+        rd = real["dense"]
+        st = rd.get("stage") or {}
+        proj = rd.get("dense_cloud_projection") or {}
+        hull = real["evaluate"]["cloud_with_pole"]["mean"]
+        lines += ["", f"Real views: the dense stage {st.get('cloud')}; matching {st.get('matching')}; "
+                      f"{rd['seconds_total']} s in all (dense stage {rd['seconds'].get('dense')} s).", "",
+                  "| real cloud | projection IoU | precision | recall |", "|---|---|---|---|",
+                  f"| visual hull (with pole) | {hull['iou']:.3f} | {hull['precision']:.3f} | {hull['recall']:.3f} |"]
+        if proj:
+            lines.append(f"| dense cloud (dense.ply, with pole) | {proj['iou']:.3f} | {proj['precision']:.3f} | "
+                         f"{proj['recall']:.3f} |")
+        kept = rd.get("kept_projection")
+        if kept:
+            lines.append(f"| kept by the dense run (with pole) | {kept['iou']:.3f} | {kept['precision']:.3f} | "
+                         f"{kept['recall']:.3f} |")
+    return lines
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--no-real", action="store_true", help="skip the real TomatoWUR views")
     args = parser.parse_args(argv)
     voxel = 0.008 if args.quick else 0.004
-    real = bench_real(voxel, leave_one_out=not args.quick)
+    real = None if args.no_real else bench_real(voxel, leave_one_out=not args.quick)
     twin = bench_twin(0.006 if args.quick else 0.004, 270 if args.quick else 360, 360 if args.quick else 480)
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "rig.json").write_text(json.dumps({"real": real, "twin": twin}, indent=1, default=float) + "\n")

@@ -3,3 +3,18 @@ from pathlib import Path
 
 # Test helpers (tests/scenes.py) import as top-level modules.
 sys.path.insert(0, str(Path(__file__).parent))
+
+import pytest  # noqa: E402 - after the path set-up above
+
+
+@pytest.fixture(scope="session")
+def rig_twin(tmp_path_factory):
+    """The digital twin photographed by the 15-camera cabinet rig at test size (240 x 320 px, lens distortion):
+    ``(twin, capture)``, rendered once a session for the rig tests of the core and of the service."""
+    from phenomvs.synth import make_twin
+    from phenomvs.synth.rig_capture import cabinet_rig, render_rig_capture
+
+    twin = make_twin(4, seed=3, n_points=5_000)
+    rig = cabinet_rig(float(twin.mesh.vertices[:, 2].max()), width=240, height=320, kappa=-0.02,
+                      fov_vertical_deg=56.0)
+    return twin, render_rig_capture(twin, tmp_path_factory.mktemp("rig_twin"), rig)

@@ -7,20 +7,17 @@ import pytest
 from phenomvs.cloud.io import read_cloud
 from phenomvs.evaluate import cloud_distances
 from phenomvs.rig.pipeline import RigOptions, reconstruct_rig
-from phenomvs.synth import make_twin
-from phenomvs.synth.rig_capture import cabinet_rig, plant_surface_points, render_rig_capture
+from phenomvs.synth.rig_capture import plant_surface_points
 
 
 @pytest.fixture(scope="module")
-def twin():
-    return make_twin(4, seed=3, n_points=5_000)
+def twin(rig_twin):
+    return rig_twin[0]
 
 
 @pytest.fixture(scope="module")
-def capture(twin, tmp_path_factory):
-    rig = cabinet_rig(float(twin.mesh.vertices[:, 2].max()), width=240, height=320, kappa=-0.02,
-                      fov_vertical_deg=56.0)
-    return render_rig_capture(twin, tmp_path_factory.mktemp("rig_twin"), rig)
+def capture(rig_twin):
+    return rig_twin[1]
 
 
 def test_capture_files(capture):

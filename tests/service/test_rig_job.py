@@ -10,18 +10,13 @@ import pytest
 
 from phenomvs.rig.io import read_rig, rig_to_dict
 from phenomvs.store.runner import Runner
-from phenomvs.synth import make_twin
-from phenomvs.synth.rig_capture import cabinet_rig, render_rig_capture
 
 API = "/api/v1"
 
 
 @pytest.fixture(scope="module")
-def rig_capture(tmp_path_factory):
-    twin = make_twin(4, seed=3, n_points=5_000)
-    rig = cabinet_rig(float(twin.mesh.vertices[:, 2].max()), width=240, height=320, kappa=-0.02,
-                      fov_vertical_deg=56.0)
-    capture = render_rig_capture(twin, tmp_path_factory.mktemp("rig_job"), rig)
+def rig_capture(rig_twin):
+    twin, capture = rig_twin
     return twin, capture, rig_to_dict(read_rig(capture.rig_path))
 
 

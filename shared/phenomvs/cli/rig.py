@@ -59,6 +59,10 @@ def add_reconstruct_arguments(parser: argparse.ArgumentParser, photos_positional
     parser.add_argument("--keep-pole", action="store_true", help="do not remove the support pole")
     parser.add_argument("--no-traits", action="store_true", help="stop after the cloud")
     parser.add_argument("--triangulate", action="store_true", help="also triangulate SIFT matches (sparse.ply)")
+    parser.add_argument("--dense", action="store_true",
+                        help="dense matching (SGBM) on the undistorted photos inside the visual hull: the hull "
+                             "less what the depth maps see through replaces it when it still covers the "
+                             "silhouettes; the fused dense points go to dense.ply")
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -74,7 +78,8 @@ def options_from_args(args: argparse.Namespace):
     return RigOptions(photos=args.select, voxel=args.voxel_mm / 1000.0, min_views=args.min_views,
                       silhouette_threshold=args.threshold, mask_dir=str(args.masks) if args.masks else None,
                       labels_dir=str(args.labels) if args.labels else None, remove_pole=not args.keep_pole,
-                      traits=not args.no_traits, triangulate=args.triangulate)
+                      traits=not args.no_traits, triangulate=args.triangulate,
+                      dense=bool(getattr(args, "dense", False)))
 
 
 def run_check(args: argparse.Namespace) -> int:
@@ -129,11 +134,15 @@ def run_reconstruct(args: argparse.Namespace) -> int:
 
 def summary_text(result) -> str:
     rep = result.report
-    lines = [f"{result.cloud_path}: {rep['carve']['surface_points']} points, voxel {rep['carve']['voxel_m'] * 1000:g} mm, "
+    dense = rep.get("dense") or {}
+    points = dense["cloud_points"] if dense.get("used") else rep["carve"]["surface_points"]
+    lines = [f"{result.cloud_path}: {points} points, voxel {rep['carve']['voxel_m'] * 1000:g} mm, "
              f"{len(rep['photos']['used'])} photos, {rep['seconds_total']:.1f} s",
              f"  up from {rep['frame']['up_source']}; {rep['frame']['ground']}",
              f"  pole: {'found, ' + str(rep['pole']['removed_points']) + ' points removed' if rep['pole']['found'] else 'none'}"
              f" -> {result.plant_path}"]
+    if dense:
+        lines.insert(1, f"  cloud: {dense['cloud']}")
     ev = rep.get("evaluate")
     if ev:
         m = ev["plant_without_pole"]["mean"]

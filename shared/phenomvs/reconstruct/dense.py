@@ -370,9 +370,17 @@ def normals_from_depth(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
 
 def sgbm_depth_maps(dense_dir: Path, neighbours: int = 2, box: np.ndarray | None = None,
                     progress: Callable[[float], None] | None = None,
-                    should_cancel: Callable[[], bool] | None = None) -> dict:
+                    should_cancel: Callable[[], bool] | None = None,
+                    depth_filter: Callable[[str, np.ndarray], np.ndarray] | None = None,
+                    max_angle: float = 40.0, max_tilt: float = 30.0, max_disparities: int = 320,
+                    trim: bool = True) -> dict:
     """Depth and normal maps of every undistorted image in ``dense_dir`` by rectified SGBM pairs.
 
+    ``depth_filter(name, depth)`` (optional) returns the merged (H, W) depth map of image ``name``
+    with the depths it rejects set to 0 (a known volume the subject lies in, e.g. a visual hull);
+    ``max_angle``, ``max_tilt``: the widest pair and the largest tilt (degrees) :func:`stereo_pairs` accepts;
+    ``max_disparities``: the widest SGBM search (px, memory grows with it) :func:`rectify` may choose;
+    ``trim``: apply :func:`trim_edges` to each pair's depths (off where ``depth_filter`` bounds them).
     Returns stats: pairs, images with depth, mean valid fraction of the depth maps.
     """
     import pycolmap
@@ -380,7 +388,7 @@ def sgbm_depth_maps(dense_dir: Path, neighbours: int = 2, box: np.ndarray | None
     dense_dir = Path(dense_dir)
     reconstruction = pycolmap.Reconstruction(str(dense_dir / "sparse"))
     views = views_of(reconstruction)
-    pairs = stereo_pairs(reconstruction, neighbours, box=box)
+    pairs = stereo_pairs(reconstruction, neighbours, max_angle=max_angle, max_tilt=max_tilt, box=box)
     if not pairs:
         raise PhenoMVSError("no stereo pairs: neighbouring photos share too few points or are too far apart "
                             "(take photos 5-15 degrees apart)")
@@ -401,11 +409,12 @@ def sgbm_depth_maps(dense_dir: Path, neighbours: int = 2, box: np.ndarray | None
         va, vb = views[a], views[b]
         if (va.R @ vb.centre + va.t)[0] < 0:
             va, vb = vb, va
-        rect = rectify(va, vb, points)
+        rect = rectify(va, vb, points, max_disparities)
         if rect is not None:
             dl, dr = match_pair(image(va.image_id), image(vb.image_id), rect)
-            per_view.setdefault(va.image_id, []).append(trim_edges(depth_in_view(va, dl, rect, 1)))
-            per_view.setdefault(vb.image_id, []).append(trim_edges(depth_in_view(vb, dr, rect, 2)))
+            edges = trim_edges if trim else (lambda depth: depth)
+            per_view.setdefault(va.image_id, []).append(edges(depth_in_view(va, dl, rect, 1)))
+            per_view.setdefault(vb.image_id, []).append(edges(depth_in_view(vb, dr, rect, 2)))
         if progress is not None:
             progress((k + 1) / len(pairs))
     depth_dir = dense_dir / "stereo" / "depth_maps"
@@ -415,6 +424,8 @@ def sgbm_depth_maps(dense_dir: Path, neighbours: int = 2, box: np.ndarray | None
     for image_id, depths in per_view.items():
         view = views[image_id]
         depth = merge_depths(depths)
+        if depth_filter is not None:
+            depth = depth_filter(view.name, depth)
         valid = depth > 0
         if valid.sum() < 100:
             continue

@@ -11,15 +11,20 @@ Stages (each timed in the report):
 ``frame``       world -> gravity frame: ``up`` from the rig file, else minus the cameras' mean image-down
                 axis (upright cabinet cameras); ``z = 0`` at the lowest reconstructed point (the pot or the
                 bottom of the captured volume); ``x`` keeps the world's horizontal direction.
+``dense``       (``options.dense``) SGBM depth maps and fusion on the undistorted photos with the given
+                poses, the hull as a mask (:mod:`phenomvs.rig.dense`); the hull less what the depth
+                maps see through (or the fused points) replaces the hull's surface voxels when it
+                covers the silhouettes, else the hull is kept and the report says why.
 ``pole``        the support pole found and removed (:mod:`phenomvs.rig.pole`).
 ``triangulate`` (``options.triangulate``) SIFT matches between neighbouring views, filtered with the
                 known epipolar geometry and triangulated with the given poses (:mod:`phenomvs.rig.triangulate`).
 ``evaluate``    (``options.labels_dir``) per-view IoU and stem coverage against 2D annotations.
 ``traits``      (``options.traits``) :func:`phenomvs.pipeline.measure_plant` on the pole-free cloud.
 
-Outputs in ``out_dir``: ``cloud.ply`` (coloured surface voxels, metres, z up, z = 0 at the lowest
-point; with the pole), ``plant.ply`` (pole removed), ``rig.yaml`` (the cameras used, in the gravity
-frame), ``report.json``.
+Outputs in ``out_dir``: ``cloud.ply`` (coloured surface voxels, or the dense cloud where the dense
+stage replaced them; metres, z up, z = 0 at the lowest point; with the pole), ``plant.ply`` (pole
+removed), ``rig.yaml`` (the cameras used, in the gravity frame), ``report.json``; with
+``options.dense``, ``dense.ply`` (the dense cloud, used or not).
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ import numpy as np
 from phenomvs.errors import PhenoMVSError
 from phenomvs.rig.model import Camera, Rig
 
-STAGES = ("photos", "silhouettes", "carve", "frame", "pole", "triangulate", "evaluate", "traits")
+STAGES = ("photos", "silhouettes", "carve", "frame", "dense", "pole", "triangulate", "evaluate", "traits")
 
 
 @dataclass
@@ -55,6 +60,16 @@ class RigOptions:
     world's up (default: the rig file's, else from the cameras); ``ground``: ``world`` keeps the
     world's z (a rig file whose world is z up with the ground at z = 0), ``lowest`` puts z = 0 at the
     lowest reconstructed point, ``auto`` = ``world`` when the rig file says up is +z, else ``lowest``.
+    ``dense``: replace the hull by a dense cloud (:mod:`phenomvs.rig.dense`) when it has at least
+    ``dense_min_points`` points and covers ``dense_min_coverage`` of the silhouettes' pixels (mean
+    over the views; the hull covers them all); ``dense_output``: ``carved`` (the hull less the voxels
+    the depth maps see through by more than ``dense_free_margin`` voxels) or ``fused`` (the fused
+    points inside the hull); ``dense_neighbours``: stereo partners per photo;
+    ``dense_max_angle``, ``dense_max_tilt``: widest pair and largest tilt of a view from the
+    rectified one, degrees; ``dense_grow``: voxels (and pixels) by which the hull and silhouettes
+    are grown to accept a fused point; ``dense_max_size``: longer side (pixels) of the undistorted
+    images matched (larger photos are scaled down); ``dense_max_disparities``: widest SGBM search,
+    pixels.
     """
 
     photos: str | None = None
@@ -72,6 +87,17 @@ class RigOptions:
     triangulate: bool = False
     up: tuple[float, float, float] | None = None
     ground: str = "auto"
+    dense: bool = False
+    dense_neighbours: int = 4
+    dense_max_angle: float = 40.0
+    dense_max_tilt: float = 45.0
+    dense_grow: int = 1
+    dense_min_points: int = 2000
+    dense_min_coverage: float = 0.8
+    dense_output: str = "carved"
+    dense_free_margin: int = 3
+    dense_max_size: int = 640
+    dense_max_disparities: int = 512
     extra: dict = field(default_factory=dict)
 
 
@@ -160,8 +186,10 @@ def reconstruct_rig(photo_dir: str | Path, rig: Rig | str | Path, out_dir: str |
     out_dir.mkdir(parents=True, exist_ok=True)
     times: dict[str, float] = {}
     report: dict = {"options": {k: v for k, v in asdict(options).items() if k != "extra"}}
-    stage_weight = {"photos": 0.1, "silhouettes": 0.15, "carve": 0.4, "frame": 0.02, "pole": 0.03,
+    stage_weight = {"photos": 0.1, "silhouettes": 0.15, "carve": 0.4, "frame": 0.02, "dense": 0.0, "pole": 0.03,
                     "triangulate": 0.1, "evaluate": 0.1, "traits": 0.1}
+    if options.dense:  # about as long as the rest together
+        stage_weight = {k: 0.5 * v for k, v in stage_weight.items()} | {"dense": 0.5}
     done = {"acc": 0.0}
 
     def tick(stage: str, fraction: float = 0.0) -> None:
@@ -254,6 +282,20 @@ def reconstruct_rig(photo_dir: str | Path, rig: Rig | str | Path, out_dir: str |
                        "extent_m": (points.max(axis=0) - points.min(axis=0)).round(4).tolist()}
     finish("frame", t0)
 
+    # -- dense
+    t0 = time.perf_counter()
+    if options.dense:
+        # In the world frame, where the hull's voxel grid is axis-aligned; the result is moved after.
+        cloud, report["dense"] = dense_stage(out_dir, cameras, images, silhouettes, result.centres, points_w,
+                                             colors, result.voxel, options, to_frame=(rotation, offset),
+                                             progress=lambda f: tick("dense", f))
+        if report["dense"]["used"]:
+            points = cloud.points
+            cloud_path = write_cloud(out_dir / "cloud.ply", cloud)
+        else:
+            cloud = PointCloud(points=points, colors=colors)
+    finish("dense", t0)
+
     # -- pole
     t0 = time.perf_counter()
     on_pole = np.zeros(len(points), dtype=bool)
@@ -324,6 +366,70 @@ def reconstruct_rig(photo_dir: str | Path, rig: Rig | str | Path, out_dir: str |
         progress("done", 1.0)
     return RigResult(out_dir=out_dir, cloud_path=cloud_path, plant_path=plant_path, rig_path=rig_path,
                      report_path=report_path, report=report)
+
+
+def dense_stage(out_dir: Path, cameras: list[Camera], images: list[np.ndarray], silhouettes: list[np.ndarray],
+                hull_centres: np.ndarray, hull_surface: np.ndarray, hull_colors: np.ndarray | None, voxel: float,
+                options: RigOptions, to_frame: tuple | None = None, progress=None) -> tuple:
+    """The dense stage: ``(cloud or None, report)``; ``report["used"]`` says whether the cloud replaces
+    the hull's surface voxels, ``report["cloud"]`` which cloud the later stages get and why.
+
+    ``options.dense_output``: ``carved`` (the hull less the voxels the depth maps see through) or
+    ``fused`` (the fused points inside the hull); either is used when it has ``dense_min_points``
+    points and covers ``dense_min_coverage`` of the silhouettes. Cameras and hull in the world frame
+    (metres, the hull's grid axis-aligned); the clouds returned and written are moved by ``to_frame``
+    = ``(rotation (3, 3), offset (3,))`` (``q = rotation @ p + offset``, the gravity frame).
+    ``dense.ply`` gets the fused points (used or not); the workspace (``out_dir/dense``) is removed
+    afterwards.
+    """
+    import shutil
+
+    from phenomvs.cloud.io import write_cloud
+    from phenomvs.rig.dense import dense_rig, pinhole_views
+
+    if options.dense_output not in ("carved", "fused"):
+        raise PhenoMVSError(f"dense_output must be carved or fused, got {options.dense_output!r}")
+    workspace = out_dir / "dense"
+    try:
+        views = pinhole_views(cameras, images, silhouettes, options.dense_max_size)
+        result = dense_rig(workspace, views, hull_centres, hull_surface, hull_colors, voxel,
+                           neighbours=options.dense_neighbours, max_angle=options.dense_max_angle,
+                           max_tilt=options.dense_max_tilt, max_disparities=options.dense_max_disparities,
+                           grow=options.dense_grow, free_margin=options.dense_free_margin, progress=progress)
+    finally:
+        shutil.rmtree(workspace, ignore_errors=True)
+    stats = result.stats
+    if to_frame is not None:
+        from dataclasses import replace
+
+        rotation, offset = to_frame
+        for name in ("fused", "carved"):
+            moved = getattr(result, name)
+            if moved is not None:
+                R = np.asarray(rotation)
+                setattr(result, name, replace(moved, points=moved.points @ R.T + offset,
+                                              normals=None if moved.normals is None else moved.normals @ R.T))
+    if result.fused is not None and len(result.fused.points):
+        write_cloud(out_dir / "dense.ply", result.fused)  # kept for inspection, used or not
+    if options.dense_output == "carved":
+        cloud, coverage = result.carved, stats.get("carved", {}).get("silhouette_coverage", 0.0)
+        what = "the hull less the voxels the dense depth maps see through"
+    else:
+        cloud, coverage = result.fused, stats.get("silhouette_coverage", 0.0)
+        what = "the fused dense points inside the hull"
+    found = 0 if cloud is None else len(cloud.points)
+    used = found >= options.dense_min_points and coverage >= options.dense_min_coverage
+    stats["output"] = options.dense_output
+    stats["used"] = used
+    stats["cloud_points"] = found
+    if used:
+        stats["cloud"] = f"dense: {what} ({found} points, silhouette coverage {coverage:.2f})"
+    elif cloud is None:
+        stats["cloud"] = f"visual hull kept: the dense stage failed ({stats.get('error', 'no depth')})"
+    else:
+        stats["cloud"] = (f"visual hull kept: {what} ({found} points) covers {coverage:.2f} of the silhouettes "
+                          f"(needs {options.dense_min_coverage:g}, and {options.dense_min_points} points)")
+    return (cloud if used else None), stats
 
 
 def _above_ground(plant, ground_at_z0: bool, voxel: float):
