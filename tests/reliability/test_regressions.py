@@ -54,8 +54,14 @@ def test_a_malformed_cursor_is_a_documented_400(pg_client):
 
 def test_the_queued_grace_of_the_orphan_sweep_comes_from_the_environment(monkeypatch, tmp_path):
     from phenomvs.store.runner import Runner
+    from phenomvs.store.settings import ServiceSettings
 
-    settings = small_settings(tmp_path, f"sqlite:///{tmp_path / 'db.sqlite'}")
-    assert Runner(settings, worker="t").queued_grace_s == 60.0
+    monkeypatch.setenv("PHENOMVS_STATE_DIR", str(tmp_path))
+    assert Runner(ServiceSettings.from_env(), worker="t").queued_grace_s == 60.0
     monkeypatch.setenv("PHENOMVS_QUEUED_GRACE_S", "4")
-    assert Runner(settings, worker="t").queued_grace_s == 4.0
+    monkeypatch.setenv("PHENOMVS_STALE_AFTER_S", "6")
+    runner = Runner(ServiceSettings.from_env(), worker="t")
+    assert (runner.queued_grace_s, runner.stale_after_s) == (4.0, 6.0)
+    monkeypatch.setenv("PHENOMVS_QUEUED_GRACE_S", "soon")
+    with pytest.raises(ValueError, match="PHENOMVS_QUEUED_GRACE_S must be a number of seconds"):
+        ServiceSettings.from_env()

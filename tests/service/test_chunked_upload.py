@@ -4,6 +4,7 @@ and the sweep of stale uploads."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import time
 from datetime import datetime, timedelta, timezone
@@ -215,7 +216,7 @@ def test_the_api_sweeps_stale_uploads_by_itself(capture, settings, sessions, mon
     from phenomvs_api.app import create_app
 
     data = jpeg()
-    monkeypatch.setenv("PHENOMVS_UPLOAD_STALE_S", "0")  # every idle upload is stale at once
+    settings = dataclasses.replace(settings, upload_stale_s=0)  # every idle upload is stale at once
     app = create_app(settings)
     app.state.upload_sweep_s = 3600  # the sweep runs at start-up, then hourly
     with TestClient(app, raise_server_exceptions=False) as client:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import threading
 
 from celery.signals import worker_process_init, worker_ready, worker_shutdown
@@ -16,7 +15,7 @@ app = make_celery(settings, name="phenomvs-worker")
 app.conf.include = ["phenomvs_worker.tasks"]
 
 #: How often a worker looks for jobs whose message was lost (a killed worker, a restarted broker).
-SWEEP_INTERVAL_S = float(os.environ.get("PHENOMVS_SWEEP_INTERVAL_S", 30.0))
+SWEEP_INTERVAL_S = settings.sweep_interval_s
 _sweeping = threading.Event()
 
 

@@ -20,14 +20,6 @@ from phenomvs.store.storage import Storage
 from phenomvs.store.times import as_utc
 from phenomvs.store.upload_models import ChunkedUpload, UploadState
 
-#: Uploads idle for longer than this (seconds) and not committed are swept; ``PHENOMVS_UPLOAD_STALE_S``.
-DEFAULT_STALE_S = 24 * 3600
-
-
-def stale_after_s() -> int:
-    text = os.environ.get("PHENOMVS_UPLOAD_STALE_S", "")
-    return int(text) if text.strip().isdigit() else DEFAULT_STALE_S
-
 
 def part_count(size: int, part_size: int) -> int:
     """Parts of a file of ``size`` bytes (an empty file has none; the API refuses empty files)."""

@@ -65,10 +65,8 @@ class Runner:
         self.storage = open_storage(settings)
         # Uploaded inputs downloaded from a remote store, reused by later jobs on the same capture.
         self.input_cache = settings.state_dir / "cache"
-        # How long a silent worker is trusted with its stage (s); tests shorten it.
-        self.stale_after_s = float(os.environ.get("PHENOMVS_STALE_AFTER_S", jobs.STALE_AFTER_S))
-        # How long a queued job may sit on an empty queue before its message counts as lost (s); tests shorten it.
-        self.queued_grace_s = float(os.environ.get("PHENOMVS_QUEUED_GRACE_S", 60.0))
+        # How long a silent worker is trusted with its stage, and a queued job with an empty queue (s).
+        self.stale_after_s, self.queued_grace_s = settings.stale_after_s, settings.queued_grace_s
 
     # ----------------------------------------------------------------- one stage
 

@@ -26,6 +26,19 @@ def _int(name: str, default: int) -> int:
         raise ValueError(f"{name} must be a whole number, got {text!r}") from None
 
 
+def _float(name: str, default: float) -> float:
+    text = os.environ.get(name, "").strip()
+    if text == "":
+        return default
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"{name} must be a number of seconds, got {text!r}") from None
+    if not value >= 0:
+        raise ValueError(f"{name} must be zero or more, got {text!r}")
+    return value
+
+
 def _flag(name: str, default: bool) -> bool:
     text = os.environ.get(name, "").strip().lower()
     if text == "":
@@ -63,6 +76,17 @@ class ServiceSettings:
     s3_presign_s: int = 300
     #: Webhooks may go to this machine and private networks (a lab's own receivers); else public hosts only.
     webhook_allow_private: bool = False
+    #: Seconds a running stage may go without a heartbeat before another worker takes it over
+    #: (phenomvs.store.jobs.STALE_AFTER_S; the heartbeat comes every few seconds).
+    stale_after_s: float = 20.0
+    #: Seconds a queued job may sit on an empty queue before its message counts as lost and is sent again.
+    queued_grace_s: float = 60.0
+    #: Seconds between a worker's sweeps for such orphaned jobs.
+    sweep_interval_s: float = 30.0
+    #: Seconds an uncommitted chunked upload may stay idle before it is swept.
+    upload_stale_s: float = 24 * 3600.0
+    #: Seconds between two passes of the API's webhook dispatcher (0: no dispatcher in this process).
+    webhook_poll_s: float = 2.0
 
     @classmethod
     def from_env(cls) -> ServiceSettings:
@@ -84,4 +108,9 @@ class ServiceSettings:
             s3_redirect_downloads=_flag("S3_REDIRECT_DOWNLOADS", cls.s3_redirect_downloads),
             s3_presign_s=_int("S3_PRESIGN_S", cls.s3_presign_s),
             webhook_allow_private=_flag("PHENOMVS_WEBHOOK_ALLOW_PRIVATE", cls.webhook_allow_private),
+            stale_after_s=_float("PHENOMVS_STALE_AFTER_S", cls.stale_after_s),
+            queued_grace_s=_float("PHENOMVS_QUEUED_GRACE_S", cls.queued_grace_s),
+            sweep_interval_s=_float("PHENOMVS_SWEEP_INTERVAL_S", cls.sweep_interval_s),
+            upload_stale_s=_float("PHENOMVS_UPLOAD_STALE_S", cls.upload_stale_s),
+            webhook_poll_s=_float("PHENOMVS_WEBHOOK_POLL_S", cls.webhook_poll_s),
         )

@@ -138,7 +138,7 @@ def create_upload(capture_id: int, body: UploadCreate, request: Request, access:
     declared = [(n, f.size, f.sha256) for n, f in zip(names, body.files)]
     digest = chunked.manifest_digest(declared, body.part_size)
     # Sweep on the way (cheap, and needs no scheduler): idle uploads of every project older than the limit.
-    chunked.sweep_stale(db, storage(request), chunked.stale_after_s())
+    chunked.sweep_stale(db, storage(request), config.upload_stale_s)
     existing = db.scalar(select(ChunkedUpload).where(
         ChunkedUpload.capture_id == capture.id, ChunkedUpload.created_by == access.user.id,
         ChunkedUpload.manifest_sha256 == digest, ChunkedUpload.state == UploadState.open))
@@ -310,7 +310,7 @@ SWEEP_EVERY_S = 600.0
 def sweep_once(app) -> list[int]:  # noqa: ANN001 - the FastAPI app
     """Remove stale uncommitted uploads (idle longer than ``PHENOMVS_UPLOAD_STALE_S``); their ids."""
     with app.state.sessions() as db:
-        swept = chunked.sweep_stale(db, app.state.storage, chunked.stale_after_s())
+        swept = chunked.sweep_stale(db, app.state.storage, app.state.settings.upload_stale_s)
         db.commit()
     return swept
 

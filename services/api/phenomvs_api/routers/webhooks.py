@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import os
 import secrets
 from datetime import datetime
 from typing import Annotated, Literal
@@ -129,13 +128,8 @@ def list_deliveries(webhook_id: int, access: Admin, db: DB, page: Paging,
 # ------------------------------------------------------------------ the dispatcher of the API process
 
 def poll_seconds(app: FastAPI) -> float:
-    configured = getattr(app.state, "webhook_poll_s", None)
-    if configured is not None:
-        return float(configured)
-    try:
-        return float(os.environ.get("PHENOMVS_WEBHOOK_POLL_S", "2"))
-    except ValueError:
-        return 2.0
+    configured = getattr(app.state, "webhook_poll_s", None)  # tests set it on the app
+    return float(configured if configured is not None else app.state.settings.webhook_poll_s)
 
 
 async def dispatcher_task(app: FastAPI) -> None:
