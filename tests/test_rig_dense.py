@@ -9,7 +9,7 @@ import pytest
 
 from phenomvs.cloud.io import read_cloud
 from phenomvs.evaluate import cloud_distances
-from phenomvs.rig.dense import DenseView, in_grid, occupancy, planar_normal_maps, silhouette_coverage, write_workspace
+from phenomvs.rig.dense import DenseView, in_grid, occupancy, silhouette_coverage, write_workspace
 from phenomvs.rig.model import Camera, look_at
 from phenomvs.rig.pipeline import RigOptions, reconstruct_rig
 from phenomvs.synth.rig_capture import plant_surface_points
@@ -22,11 +22,12 @@ def _camera(width=40, height=30) -> Camera:
 
 
 def test_fusion_keeps_every_pixel_once_normals_are_planar(tmp_path):
-    """pycolmap 4.2.1 writes normal maps pixel by pixel, COLMAP's fusion reads them plane by plane: without
-    the rewrite one pixel in three survives (measured 12800 of 38400 on a plane)."""
+    """pycolmap 4.2.1 writes normal maps pixel by pixel, COLMAP's fusion reads them plane by plane: written as
+    the dense stage writes them every pixel of a plane fuses (written as they are, one in three did: 12800 of
+    38400)."""
     import pycolmap
 
-    from phenomvs.reconstruct.dense import normals_from_depth
+    from phenomvs.reconstruct.dense import normals_from_depth, write_normal_map
     from phenomvs.reconstruct.fusion import fuse
 
     cam = _camera()
@@ -36,10 +37,8 @@ def test_fusion_keeps_every_pixel_once_normals_are_planar(tmp_path):
     normals = normals_from_depth(depth, cam.K)
     depth[np.all(normals == 0, axis=-1)] = 0
     pycolmap.DepthMap.from_array(depth, 0.5, 1.5).write(str(tmp_path / "stereo/depth_maps/cam.png.geometric.bin"))
-    pycolmap.NormalMap.from_array(normals).write(str(tmp_path / "stereo/normal_maps/cam.png.geometric.bin"))
+    write_normal_map(tmp_path / "stereo/normal_maps/cam.png.geometric.bin", normals)
     (tmp_path / "stereo" / "fusion.cfg").write_text("cam.png\n")
-    assert planar_normal_maps(tmp_path) == 1
-    assert planar_normal_maps(tmp_path) == 0  # already planar: left alone
     cloud = fuse(tmp_path, min_pixels=1)
     assert len(cloud.points) == int((depth > 0).sum())
     assert np.allclose(cloud.points[:, 1], 0.0, atol=1e-3)  # the plane at depth 1 m in front of y = -1
@@ -98,7 +97,6 @@ def test_twin_dense_stage(twin, capture, tmp_path):
     # apart; within a ring the cameras are 72 degrees apart), depth on 2.7 % of the pixels of all 15 views,
     # 27k of the hull's 100k voxels seen through, ~8500 fused points, ~7100 inside the hull.
     assert dense["matching"]["pairs"] >= 8 and dense["matching"]["images_with_depth"] >= 12
-    assert dense["matching"]["normal_maps_made_planar"] == dense["matching"]["images_with_depth"]
     assert dense["carved"]["seen_through_voxels"] > 10_000
     assert dense["fused_points"] > 3000 and 0 < dense["points"] <= dense["fused_points"]
     assert dense["used"] and dense["output"] == "carved" and dense["cloud"].startswith("dense")

@@ -234,34 +234,6 @@ def seen_through(centres: np.ndarray, views: list[DenseView], depths: dict[str, 
     return count
 
 
-def planar_normal_maps(dense_dir: Path) -> int:
-    """Rewrite ``stereo/normal_maps/*.geometric.bin`` with their channels planar; returns how many.
-
-    COLMAP's fusion reads a normal map's three channels one plane after another, while
-    ``pycolmap.NormalMap.from_array`` (4.2.1) stores an (H, W, 3) array pixel by pixel: fusion then
-    sees a zero normal at two pixels in three (dropped) and wrong normals elsewhere (failing the
-    normal check between views), and keeps a few per cent of the points. A map is rewritten only
-    where pycolmap reads it back as unit normals, i.e. as ``from_array`` wrote it, so a map already
-    written planar is left alone.
-    """
-    import pycolmap
-
-    count = 0
-    for path in sorted((Path(dense_dir) / "stereo" / "normal_maps").glob("*.geometric.bin")):
-        normal_map = pycolmap.NormalMap()
-        normal_map.read(str(path))
-        normals = np.asarray(normal_map.to_array(), dtype=np.float32)
-        norm = np.linalg.norm(normals, axis=-1)
-        set_ = norm > 0
-        if not set_.any() or np.abs(norm[set_] - 1.0).max() > 1e-3:
-            continue
-        h, w, _ = normals.shape
-        planar = np.ascontiguousarray(normals.transpose(2, 0, 1)).reshape(h, w, 3)
-        pycolmap.NormalMap.from_array(planar).write(str(path))
-        count += 1
-    return count
-
-
 def write_workspace(dense_dir: Path, views: list[DenseView], points: np.ndarray, colors: np.ndarray | None,
                     voxel: float, max_points: int = 20_000, seed: int = 0) -> dict:
     """COLMAP dense workspace in ``dense_dir``: ``images/NAME.png``, ``sparse/`` (pinhole cameras, the given
@@ -361,7 +333,6 @@ def dense_rig(dense_dir: str | Path, views: list[DenseView], hull_centres: np.nd
     except PhenoMVSError as exc:
         stats["error"] = str(exc)
         return DenseResult(None, None, stats)
-    stats["matching"]["normal_maps_made_planar"] = planar_normal_maps(dense_dir)
 
     # The hull less what the depth maps see through: a voxel in front of a measured surface is empty.
     # Concave space between leaves is seen through from some view; the true surface is not (beyond
