@@ -1,4 +1,5 @@
-"""Retention and quotas: per-project policy and quota, and when retention deleted what.
+"""Retention and quotas: per-project policy and quota, and when retention deleted what; an index for a
+project's series of one trait.
 
 Revision ID: 0005
 Revises: 0004
@@ -24,9 +25,12 @@ def upgrade() -> None:
         op.add_column("projects", sa.Column(name, kind, nullable=True))
     op.add_column("captures", sa.Column("photos_deleted_at", sa.DateTime(timezone=True), nullable=True))
     op.add_column("jobs", sa.Column("intermediates_deleted_at", sa.DateTime(timezone=True), nullable=True))
+    op.create_index("ix_observations_project_trait_series", "observations",
+                    ["project_id", "trait", "plant_id", "element", "captured_at"])
 
 
 def downgrade() -> None:
+    op.drop_index("ix_observations_project_trait_series", table_name="observations")
     with op.batch_alter_table("jobs") as batch:
         batch.drop_column("intermediates_deleted_at")
     with op.batch_alter_table("captures") as batch:

@@ -261,6 +261,8 @@ class Observation(Base):
     __table_args__ = (
         UniqueConstraint("capture_id", "trait", "element", name="uq_observation_capture_trait_element"),
         Index("ix_observations_plant_trait_time", "plant_id", "trait", "captured_at"),
+        # A project's series of one trait (a dashboard's query): read in the order it is served.
+        Index("ix_observations_project_trait_series", "project_id", "trait", "plant_id", "element", "captured_at"),
     )
 
     id: Mapped[int] = mapped_column(primary_key=True)
