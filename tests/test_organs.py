@@ -102,7 +102,20 @@ def test_floating_blob_is_not_a_leaf():
     blob = centre + np.random.default_rng(0).normal(0.0, 0.005, size=(120, 3))
     seg = segment_plant(np.vstack([pts, blob]), None)
     assert np.mean(seg.label[len(pts):] == Organ.LEAF) <= 0.2
-    assert seg.n_leaves == len(np.unique(ins[lab == Organ.LEAF]))
+    # No leaf of its own: against the same plant without the blob, no leaf is added, and every true leaf
+    # within 5 cm of the blob keeps one leaf instance for most of its points. (The plant's exact leaf count
+    # is not what this tests: the apex leaves, 25 cm above the blob, split and merge differently from one
+    # run of the segmentation to another with tiny changes anywhere in the cloud - seen across CPUs - and
+    # the counts are measured over the cohort by tests/test_organs.py::test_node_and_leaf_numbers.)
+    plain = segment_plant(pts, None)
+    assert seg.n_leaves <= plain.n_leaves
+    near = np.linalg.norm(pts - centre, axis=1) < 0.05
+    for leaf in np.unique(ins[near & (lab == Organ.LEAF)]):
+        own = (ins == leaf) & (lab == Organ.LEAF)
+        for found in (seg, plain):
+            kept = found.instance[:len(pts)][own & (found.label[:len(pts)] == Organ.LEAF)]
+            assert len(kept) and np.bincount(kept).max() >= 0.6 * own.sum(), leaf
+        assert np.bincount(seg.instance[:len(pts)][own]).argmax() == np.bincount(plain.instance[own]).argmax()
 
 
 def test_small_fruits_make_a_truss_not_a_leaf():
