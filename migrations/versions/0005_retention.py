@@ -1,5 +1,5 @@
 """Retention and quotas: per-project policy and quota, and when retention deleted what; an index for a
-project's series of one trait.
+project's series of one trait; artifact sizes in 64 bits (a file of 2 GiB or more did not fit).
 
 Revision ID: 0005
 Revises: 0004
@@ -27,9 +27,13 @@ def upgrade() -> None:
     op.add_column("jobs", sa.Column("intermediates_deleted_at", sa.DateTime(timezone=True), nullable=True))
     op.create_index("ix_observations_project_trait_series", "observations",
                     ["project_id", "trait", "plant_id", "element", "captured_at"])
+    with op.batch_alter_table("artifacts") as batch:
+        batch.alter_column("size", type_=sa.BigInteger(), existing_type=sa.Integer(), existing_nullable=False)
 
 
 def downgrade() -> None:
+    with op.batch_alter_table("artifacts") as batch:
+        batch.alter_column("size", type_=sa.Integer(), existing_type=sa.BigInteger(), existing_nullable=False)
     op.drop_index("ix_observations_project_trait_series", table_name="observations")
     with op.batch_alter_table("jobs") as batch:
         batch.drop_column("intermediates_deleted_at")

@@ -144,3 +144,15 @@ def test_retention_days_are_checked(client, lab):
     answer = client.patch(f"{API}/projects/{lab['project']}", headers=lab["owner"].headers,
                           json={"photo_retention_days": -1})
     assert answer.status_code == 422
+
+
+def test_a_file_past_2_gib_is_recorded_and_counted(client, lab, sessions):
+    """Artifact sizes are 64-bit: a 3 GiB cloud (a large photo set's zip, a dense cloud) fits the row."""
+    capture = lab["photo_capture"](n_photos=1)
+    big = 3 * 2**30
+    with transaction(sessions) as session:
+        session.add(Artifact(project_id=lab["project"], capture_id=capture, job_id=None, kind="cloud",
+                             name="huge.ply", path="projects/x/huge.ply", media_type="application/ply", size=big,
+                             sha256="0" * 64))
+    used = _storage(client, lab)
+    assert used["by_kind"]["cloud"]["bytes"] == big and used["bytes"] > big
