@@ -11,16 +11,19 @@ from __future__ import annotations
 import os
 import uuid
 from dataclasses import dataclass
+from datetime import datetime, timezone
 from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import text
 
+from phenomvs.cloud.io import write_cloud
 from phenomvs.store import auth, migrate
 from phenomvs.store.db import make_engine, session_factory, transaction
-from phenomvs.store.models import Membership, Role
+from phenomvs.store.models import Artifact, Capture, CaptureKind, CaptureSource, Job, Membership, Plant, Project, Role
 from phenomvs.store.settings import MiB, ServiceSettings
+from phenomvs.store.storage import open_storage
 
 PG_HOST, PG_PORT, PG_USER = os.environ.get("PHENOMVS_TEST_PG_HOST", "127.0.0.1"), 5432, "root"
 REQUIRE_SERVICES = os.environ.get("PHENOMVS_REQUIRE_SERVICES") == "1"
@@ -175,3 +178,36 @@ def stored_files(settings: ServiceSettings) -> list[str]:
     """Every file under the storage root, staging included (relative POSIX paths)."""
     root = settings.storage_dir
     return sorted(p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file()) if root.exists() else []
+
+
+def cloud_job(settings: ServiceSettings, cloud, stages=("traits",), options=None, kind=CaptureKind.plant,
+              storage=None) -> int:
+    """A project, plant, capture with uploaded cloud(s), and a queued job on it; returns the job id.
+
+    ``cloud`` is one cloud, or a list of them (a fruit's two captures); the files go to ``storage``
+    (default: the one ``settings`` name, a local folder or an S3 bucket).
+    """
+    storage = storage or open_storage(settings)
+    sessions = session_factory(make_engine(settings.database_url))
+    with transaction(sessions) as session:
+        project = Project(name=f"season-{uuid.uuid4().hex[:6]}")
+        session.add(project)
+        session.flush()
+        plant = Plant(project_id=project.id, code="10-53", row=10, column=53)
+        session.add(plant)
+        session.flush()
+        capture = Capture(project_id=project.id, plant_id=plant.id, source=CaptureSource.cloud, kind=kind,
+                          captured_at=datetime(2026, 5, 1, 9, tzinfo=timezone.utc))
+        session.add(capture)
+        session.flush()
+        for index, one in enumerate(cloud if isinstance(cloud, list) else [cloud]):
+            name = f"cloud_{index}.ply"
+            key = f"projects/{project.id}/captures/{capture.id}/cloud/{name}"
+            stored = storage.put_file(key, write_cloud(settings.storage_dir / name, one))
+            session.add(Artifact(project_id=project.id, capture_id=capture.id, kind="cloud", name=name, path=key,
+                                 media_type="application/octet-stream", size=stored.size, sha256=stored.sha256))
+            session.flush()
+        job = Job(project_id=project.id, capture_id=capture.id, stages=list(stages), options=options or {})
+        session.add(job)
+        session.flush()
+        return job.id

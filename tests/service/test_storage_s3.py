@@ -13,7 +13,6 @@ import time
 import uuid
 from contextlib import contextmanager
 from dataclasses import replace
-from datetime import datetime, timezone
 from pathlib import Path
 
 import boto3
@@ -23,12 +22,11 @@ from corpus import jpeg
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
-from conftest import Accounts
+from conftest import Accounts, cloud_job
 from phenomvs.cli.upload import upload_photos
-from phenomvs.cloud.io import write_cloud
 from phenomvs.store import migrate
 from phenomvs.store.db import make_engine, session_factory, transaction
-from phenomvs.store.models import Artifact, Capture, CaptureKind, CaptureSource, Job, JobState, Plant, Project
+from phenomvs.store.models import Artifact, Job, JobState
 from phenomvs.store.runner import Runner
 from phenomvs.store.s3 import S3Storage
 from phenomvs.store.settings import MiB, ServiceSettings
@@ -320,38 +318,15 @@ def test_api_stores_uploads_in_the_bucket_and_redirects_downloads(endpoint, buck
 
 # ------------------------------------------------------------------ a worker on S3
 
-
-def _cloud_job(settings: ServiceSettings, store: S3Storage, cloud) -> int:
-    """A project, plant and cloud capture whose cloud is in the bucket, and a queued traits job on it."""
-    sessions = session_factory(make_engine(settings.database_url))
-    with transaction(sessions) as session:
-        project = Project(name=f"season-{uuid.uuid4().hex[:6]}")
-        session.add(project)
-        session.flush()
-        plant = Plant(project_id=project.id, code="10-53", row=10, column=53)
-        session.add(plant)
-        session.flush()
-        capture = Capture(project_id=project.id, plant_id=plant.id, source=CaptureSource.cloud,
-                          kind=CaptureKind.plant, captured_at=datetime(2026, 5, 1, 9, tzinfo=timezone.utc))
-        session.add(capture)
-        session.flush()
-        key = f"projects/{project.id}/captures/{capture.id}/cloud/cloud_0.ply"
-        stored = store.put_file(key, write_cloud(settings.state_dir / "cloud_0.ply", cloud))
-        session.add(Artifact(project_id=project.id, capture_id=capture.id, kind="cloud", name="cloud_0.ply",
-                             path=key, media_type="application/octet-stream", size=stored.size,
-                             sha256=stored.sha256))
-        job = Job(project_id=project.id, capture_id=capture.id, stages=["traits"],
-                  options={"traits": {"organs": False}})
-        session.add(job)
-        session.flush()
-        return job.id
+FAST_TRAITS = {"traits": {"organs": False}}
 
 
 def test_a_worker_reads_inputs_from_the_bucket_and_stores_its_outputs_there(endpoint, bucket, s3, tmp_path):
     settings = _settings(tmp_path, endpoint, bucket)
     runner = Runner(settings, worker="test-s3")
     assert runner.storage.is_remote
-    job_id = _cloud_job(settings, runner.storage, make_twin(stage=3, seed=5, n_points=20_000).cloud)
+    job_id = cloud_job(settings, make_twin(stage=3, seed=5, n_points=20_000).cloud, options=FAST_TRAITS,
+                       storage=runner.storage)
     assert runner.run(job_id, "traits").claim.value == "run"
     with session_factory(runner.engine)() as session:
         job = session.get(Job, job_id)
@@ -383,7 +358,7 @@ def test_a_worker_reads_inputs_from_the_bucket_and_stores_its_outputs_there(endp
 
 def test_a_worker_on_a_missing_bucket_fails_the_job_with_a_storage_error(endpoint, bucket, s3, tmp_path):
     settings = _settings(tmp_path, endpoint, bucket)
-    job_id = _cloud_job(settings, open_storage(settings), make_twin(stage=3, seed=5, n_points=2_000).cloud)
+    job_id = cloud_job(settings, make_twin(stage=3, seed=5, n_points=2_000).cloud, options=FAST_TRAITS)
     s3.delete_object(Bucket=bucket, Key=_objects(s3, bucket).popitem()[0])
     s3.delete_bucket(Bucket=bucket)
     runner = Runner(settings, worker="test-s3")

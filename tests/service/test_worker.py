@@ -15,24 +15,19 @@ from pathlib import Path
 import pytest
 from sqlalchemy import func, select
 
-from phenomvs.cloud.io import write_cloud
+from conftest import cloud_job
 from phenomvs.store import jobs
 from phenomvs.store.db import make_engine, session_factory, transaction
 from phenomvs.store.models import (
     Artifact,
     Base,
-    Capture,
     CaptureKind,
-    CaptureSource,
     Job,
     JobState,
     Observation,
-    Plant,
-    Project,
 )
 from phenomvs.store.runner import Runner
 from phenomvs.store.settings import ServiceSettings
-from phenomvs.store.storage import LocalStorage
 from phenomvs.synth import make_twin
 
 POSTGRES = "postgresql+psycopg://root@127.0.0.1:5432"
@@ -48,37 +43,6 @@ def _settings(tmp: Path, database_url: str, broker_url: str | None = None) -> Se
 def _schema(url: str) -> None:
     """Tables for these tests. (The service itself is migrated with Alembic; see test_migrations.)"""
     Base.metadata.create_all(make_engine(url))
-
-
-def _cloud_job(settings: ServiceSettings, cloud, stages=("traits",), options=None, kind=CaptureKind.plant) -> int:
-    """A project, plant, capture with uploaded cloud(s), and a queued job on it; returns the job id.
-
-    ``cloud`` is one cloud, or a list of them (a fruit's two captures).
-    """
-    storage = LocalStorage(settings.storage_dir)
-    sessions = session_factory(make_engine(settings.database_url))
-    with transaction(sessions) as session:
-        project = Project(name=f"season-{uuid.uuid4().hex[:6]}")
-        session.add(project)
-        session.flush()
-        plant = Plant(project_id=project.id, code="10-53", row=10, column=53)
-        session.add(plant)
-        session.flush()
-        capture = Capture(project_id=project.id, plant_id=plant.id, source=CaptureSource.cloud, kind=kind,
-                          captured_at=datetime(2026, 5, 1, 9, tzinfo=timezone.utc))
-        session.add(capture)
-        session.flush()
-        for index, one in enumerate(cloud if isinstance(cloud, list) else [cloud]):
-            name = f"cloud_{index}.ply"
-            key = f"projects/{project.id}/captures/{capture.id}/cloud/{name}"
-            stored = storage.put_file(key, write_cloud(settings.storage_dir / name, one))
-            session.add(Artifact(project_id=project.id, capture_id=capture.id, kind="cloud", name=name, path=key,
-                                 media_type="application/octet-stream", size=stored.size, sha256=stored.sha256))
-            session.flush()
-        job = Job(project_id=project.id, capture_id=capture.id, stages=list(stages), options=options or {})
-        session.add(job)
-        session.flush()
-        return job.id
 
 
 def _job(settings: ServiceSettings, job_id: int) -> Job:
@@ -104,7 +68,7 @@ def twin():
 def test_claim_is_idempotent_and_takes_over_only_from_a_dead_worker(tmp_path, twin):
     settings = _settings(tmp_path, f"sqlite:///{tmp_path / 'db.sqlite'}")
     _schema(settings.database_url)
-    job_id = _cloud_job(settings, twin.cloud, stages=("traits",))
+    job_id = cloud_job(settings, twin.cloud, stages=("traits",))
     sessions = session_factory(make_engine(settings.database_url))
     now = datetime.now(timezone.utc)
     with transaction(sessions) as session:
@@ -132,7 +96,7 @@ def test_claim_is_idempotent_and_takes_over_only_from_a_dead_worker(tmp_path, tw
 def test_orphans_are_running_jobs_with_stale_heartbeat_or_queued_on_an_empty_queue(tmp_path, twin):
     settings = _settings(tmp_path, f"sqlite:///{tmp_path / 'db.sqlite'}")
     _schema(settings.database_url)
-    running, queued = (_cloud_job(settings, twin.cloud) for _ in range(2))
+    running, queued = (cloud_job(settings, twin.cloud) for _ in range(2))
     sessions = session_factory(make_engine(settings.database_url))
     now = datetime.now(timezone.utc)
     with transaction(sessions) as session:
@@ -161,7 +125,7 @@ def test_observation_rows_cover_scalars_lists_and_leaves():
 def test_traits_stage_stores_artifacts_and_observations_and_a_rerun_replaces_them(tmp_path, twin):
     settings = _settings(tmp_path, f"sqlite:///{tmp_path / 'db.sqlite'}")
     _schema(settings.database_url)
-    job_id = _cloud_job(settings, twin.cloud, options={"traits": {"organs": False}})
+    job_id = cloud_job(settings, twin.cloud, options={"traits": {"organs": False}})
     runner = Runner(settings, worker="test")
     outcome = runner.run(job_id, "traits")
     job = _job(settings, job_id)
@@ -193,7 +157,7 @@ def test_a_fruit_job_measures_its_two_captures_and_stores_the_fruit_traits(tmp_p
     settings = _settings(tmp_path, f"sqlite:///{tmp_path / 'db.sqlite'}")
     _schema(settings.database_url)
     fruit = make_fruit_twin(seed=3)
-    job_id = _cloud_job(settings, [fruit.captures["A"].cloud, fruit.captures["B"].cloud], stages=("fruit",),
+    job_id = cloud_job(settings, [fruit.captures["A"].cloud, fruit.captures["B"].cloud], stages=("fruit",),
                         kind=CaptureKind.fruit)
     Runner(settings, worker="test").run(job_id, "fruit")
     job = _job(settings, job_id)
@@ -211,7 +175,7 @@ def test_a_running_stage_stops_when_its_job_is_canceled_and_stores_nothing(tmp_p
 
     settings = _settings(tmp_path, f"sqlite:///{tmp_path / 'db.sqlite'}")
     _schema(settings.database_url)
-    job_id = _cloud_job(settings, make_twin(stage=6, seed=3, n_points=300_000).cloud)
+    job_id = cloud_job(settings, make_twin(stage=6, seed=3, n_points=300_000).cloud)
     runner = Runner(settings, worker="test")
     outcome = {}
     thread = threading.Thread(target=lambda: outcome.update(run=runner.run(job_id, "traits")))
@@ -237,7 +201,7 @@ def test_a_bad_cloud_fails_the_job_with_an_actionable_error(tmp_path):
     settings = _settings(tmp_path, f"sqlite:///{tmp_path / 'db.sqlite'}")
     _schema(settings.database_url)
     far_apart = PointCloud(np.random.default_rng(0).uniform(0, 500, (2000, 3)))  # hundreds of metres: not a plant
-    job_id = _cloud_job(settings, far_apart)
+    job_id = cloud_job(settings, far_apart)
     Runner(settings, worker="test").run(job_id, "traits")
     job = _job(settings, job_id)
     assert job.state == JobState.failed
@@ -326,7 +290,7 @@ def test_a_worker_killed_mid_stage_leaves_a_job_that_a_new_worker_finishes(postg
 
     settings = postgres_redis
     twin = make_twin(stage=5, seed=2, n_points=200_000)
-    job_id = _cloud_job(settings, twin.cloud)
+    job_id = cloud_job(settings, twin.cloud)
     log = tmp_path / "worker.log"
     first = _start_worker(settings, log)
     try:
@@ -359,7 +323,7 @@ def test_queued_jobs_run_once_each_and_the_worker_logs_json_lines_with_the_job_i
 
     settings = postgres_redis
     twin = make_twin(stage=2, seed=4, n_points=40_000)
-    job_ids = [_cloud_job(settings, twin.cloud, options={"traits": {"organs": False}}) for _ in range(2)]
+    job_ids = [cloud_job(settings, twin.cloud, options={"traits": {"organs": False}}) for _ in range(2)]
     log = tmp_path / "worker.log"
     worker = _start_worker(settings, log)
     try:

@@ -9,14 +9,14 @@ folder) go ``intermediate_retention_days`` after it finished. ``None`` keeps thi
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from datetime import datetime, timedelta, timezone
+from dataclasses import dataclass
+from datetime import datetime, timedelta
 
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from phenomvs.store.db import transaction
-from phenomvs.store.models import Artifact, Capture, CaptureSource, Job, JobState, Project
+from phenomvs.store.models import Artifact, Capture, CaptureSource, Job, JobState, Project, utcnow
 from phenomvs.store.times import as_utc
 from phenomvs.store.uploads import UploadTooLarge
 
@@ -68,11 +68,6 @@ class SweepReport:
     jobs: int = 0
     intermediate_files: int = 0
     intermediate_bytes: int = 0
-    notes: list[str] = field(default_factory=list)
-
-
-def _now() -> datetime:
-    return datetime.now(timezone.utc)
 
 
 def photos_due(session: Session, now: datetime) -> list[tuple[Capture, list[Artifact]]]:
@@ -112,7 +107,7 @@ def jobs_due(session: Session, now: datetime) -> list[Job]:
 def sweep(sessions: sessionmaker[Session], storage, now: datetime | None = None) -> SweepReport:
     """Apply every project's retention policy once; rows first, then files (a crash between them leaves
     orphan files, never rows whose files are gone)."""
-    now = now or _now()
+    now = now or utcnow()
     report = SweepReport()
     doomed: list[str] = []
     with transaction(sessions) as session:
