@@ -114,3 +114,20 @@ def test_compare_with_yield():
     assert out["correlations"]["final"]["light"]["pearson_r"] > 0.9
     with pytest.raises(PhenoMVSError, match="no observations of leaf_number"):
         compare(obs, env, "light", "leaf_number")
+
+
+def test_plants_without_a_place_are_skipped_and_a_filter_narrows():
+    from phenomvs.growth.compare import placed_plants
+
+    series = {c: [(d, 0.1 + 0.01 * d) for d in (0, 7, 14)] for c in ("1-1", "1-2", "2-1", "control")}
+    obs = observations(series)
+    kept, skipped = placed_plants(obs, ["1-1", "1-2", "2-1", "2-2"])
+    assert kept.plants() == ["1-1", "1-2", "2-1"]
+    assert skipped == [{"plant": "control", "reason": "not a row-column code of the layout, so it has no place "
+                                                      "on the map"}]
+    kept, skipped = placed_plants(obs, ["1-1", "1-2", "2-1"], plants=["1-2", "2-1", "1-2"])
+    assert kept.plants() == ["1-2", "2-1"] and skipped == []
+    with pytest.raises(PhenoMVSError, match="plant.s. 3-3 have no observations"):
+        placed_plants(obs, ["1-1"], plants=["1-1", "3-3"])
+    with pytest.raises(PhenoMVSError, match="none of the plants control"):
+        placed_plants(obs, ["1-1"], plants=["control"])

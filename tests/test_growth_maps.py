@@ -104,3 +104,16 @@ def test_decorrelated_selection_counts_one_cause_once():
     # Standardised, the doubled x axis dominates: the first distance is sqrt(2 + 1) x 1.41 SD; whitened, sqrt(2) x 1.41.
     assert select_plants(values, 1)[0].distance == pytest.approx(np.sqrt(3 * 2.0))
     assert select_plants(values, 1, decorrelate=True)[0].distance == pytest.approx(np.sqrt(2 * 2.0))
+
+
+def test_grid_resolution_is_capped(greenhouse):
+    from phenomvs.growth.maps import MAX_CELLS
+
+    layout, readings = greenhouse
+    fine = environment_map(readings, layout, "light", resolution=1e-6)
+    assert max(len(fine.x), len(fine.y)) <= MAX_CELLS + 1
+    xmin, xmax, ymin, ymax = layout.extent()
+    assert fine.resolution == pytest.approx(max(xmax - xmin, ymax - ymin) / MAX_CELLS)
+    assert fine.as_dict()["resolution"] == fine.resolution
+    asked = environment_map(readings, layout, "light", resolution=0.5)
+    assert asked.resolution == 0.5 and np.allclose(np.diff(asked.x), 0.5)

@@ -76,3 +76,36 @@ def test_reads_the_store_series_export():
     obs = parse_observations(rows)
     assert obs.plant.tolist() == ["1-1"] and obs.skipped == 1
     assert obs.time[0] == parse_time("2024-03-04T10:00:00Z")
+
+
+def test_yield_columns_and_rows_are_never_dropped():
+    """A misspelt column would lose every weight, a row with no value would lose a harvest: both refused."""
+    with pytest.raises(UploadError) as caught:
+        parse_yield("plant,fruit_count,fruit_wieght[g]\n1-1,10,1200\n1-2,8,900\n", name="y.csv")
+    problems = caught.value.problems
+    assert [p["row"] for p in problems] == [2, 3]
+    assert all("column 'fruit_wieght[g]' is not a yield column" in p["reason"] for p in problems)
+    with pytest.raises(UploadError) as caught:
+        parse_yield("plant,harvested_at,fruit_count,fruit_weight[g]\n1-1,2024-05-01,,\n1-2,2024-05-01,8,900\n"
+                    "1-3,2024-05-01,x,\n", name="y.csv")
+    reasons = {p["row"]: p["reason"] for p in caught.value.problems}
+    assert set(reasons) == {2, 4}  # numbered by the line, not by the observations a line makes
+    assert reasons[2] == "no fruit_count or fruit_weight value" and "'x' is not a number" in reasons[4]
+    with pytest.raises(UploadError, match="record 2: column 'weight' is not a yield column"):
+        parse_yield([{"plant": "1-1", "fruit_count": 3}, {"plant": "1-2", "weight": 3}])
+    half = parse_yield("plant,fruit_count,fruit_weight[g]\n1-1,10,\n1-2,,900\n", name="y.csv")
+    assert half.total("fruit_count") == {"1-1": 10.0} and half.total("fruit_weight") == {"1-2": pytest.approx(0.9)}
+
+
+def test_observation_times_outside_the_years_held_are_bad_records():
+    from datetime import datetime, timedelta, timezone
+
+    far = datetime(9999, 12, 31, 23, 0, tzinfo=timezone(timedelta(hours=-12)))
+    records = [{"plant": "1-1", "captured_at": "0001-01-01T00:00:00+05:00", "trait": "plant_height", "value": 1},
+               {"plant": "1-1", "captured_at": far, "trait": "plant_height", "value": 1},
+               {"plant": "1-1", "time": 1e13, "trait": "plant_height", "value": 1},
+               {"plant": "1-1", "captured_at": "2024-03-01", "trait": "plant_height", "value": 1}]
+    with pytest.raises(UploadError) as caught:
+        parse_observations(records)
+    assert [p["row"] for p in caught.value.problems] == [1, 2, 3]
+    assert all("outside the years 1900 to 2199" in p["reason"] for p in caught.value.problems)

@@ -132,3 +132,76 @@ def test_window_and_sensor_values(layout):
         r.sensor_values("light")
     with pytest.raises(PhenoMVSError, match="no readings of temperature in the window"):
         r.sensor_values("temperature", start=parse_time("2025-01-01T00:00:00Z"))
+
+
+@pytest.mark.parametrize("moment", ["0001-01-01T00:00:00+05:00", "9999-12-31T23:59:59-12:00",
+                                    "1899-12-31T23:59:59Z", "2200-01-01T00:00:00Z"])
+def test_a_time_outside_the_years_held_is_a_bad_row(moment):
+    """Year 1 at +05:00 and year 9999 at -12:00 are ISO times that no UTC datetime holds: a bad row, no crash."""
+    good = "2024-03-05T10:00:00Z,1,1,4\n"
+    with pytest.raises(UploadError) as caught:
+        parse_readings(f"timestamp,x,y,light[lx]\n{good}{moment},1,1,4\n{good}".encode(), name="r.csv")
+    assert [p["row"] for p in caught.value.problems] == [3]
+    assert "outside the years 1900 to 2199" in caught.value.problems[0]["reason"]
+    assert parse_time("1900-01-01T00:00:00Z") == pytest.approx(-2208988800.0)  # the first second held
+    with pytest.raises(ValueError, match="outside the years"):
+        parse_time("1899-12-31T23:59:59Z")
+
+
+def test_other_variables_keep_their_own_units():
+    """Units outside the table are kept as given, unconverted, and never mixed with another unit."""
+    text = ("timestamp,x,y,soil_moisture[m³/m³],leaf_wetness[min],par[µmol/m²/s]\n"
+            "2024-03-01T12:00:00Z,1,1,0.3,12,400\n2024-03-01T13:00:00Z,1,1,0.31,,410\n")
+    r = parse_readings(text.encode(), name="r.csv")
+    assert r.units == {"soil_moisture": "m³/m³", "leaf_wetness": "min", "par": "µmol m⁻² s⁻¹"}
+    assert np.allclose(r.value[r.variable == "soil_moisture"], [0.3, 0.31])
+    assert r.value[r.variable == "leaf_wetness"].tolist() == [12.0]
+    records = [{"timestamp": "2024-03-01T12:00:00Z", "x": 0, "y": 0, "variable": "leaf_wetness", "value": 12,
+                "unit": "min"},
+               {"timestamp": "2024-03-01T13:00:00Z", "x": 0, "y": 0, "variable": "leaf_wetness", "value": 0.2,
+                "unit": "h"},
+               {"timestamp": "2024-03-01T13:00:00Z", "x": 0, "y": 0, "variable": "dew", "value": 1,
+                "unit": "x" * 40},
+               {"timestamp": "2024-03-01T13:00:00Z", "x": 0, "y": 0, "variable": "dew", "value": 1, "unit": "a\x07b"},
+               {"timestamp": "2024-03-01T13:00:00Z", "x": 0, "y": 0, "variable": "temperature", "value": 1,
+                "unit": "furlong"}]
+    with pytest.raises(UploadError) as caught:
+        parse_readings(records)
+    reasons = {p["row"]: p["reason"] for p in caught.value.problems}
+    assert set(reasons) == {2, 3, 4, 5}
+    assert "one quantity per variable" in reasons[2]  # min, then h: not converted into each other
+    assert "longer than 32" in reasons[3] and "printable" in reasons[4]
+    assert "unknown unit 'furlong'" in reasons[5]  # a well-known variable keeps its quantities
+
+
+def test_a_quoted_line_break_stays_in_its_cell():
+    text = ('# comment\ntimestamp,x,y,sensor,light[lx]\n2024-03-01T12:00:00Z,1,1,"north\nwall",3\n\n'
+            "2024-03-01T13:00:00Z,1,1,b,4\n2024-03-01T14:00:00Z,1,1\n")
+    with pytest.raises(UploadError) as caught:
+        parse_readings(text.encode(), name="r.csv")
+    assert caught.value.problems == [{"row": 7, "reason": "has 3 fields, the header has 5"}]  # lines counted right
+    r = parse_readings(text.rsplit("2024-03-01T14", 1)[0].encode(), name="r.csv")
+    assert sorted(r.sensor.tolist()) == ["b", "north\nwall"]
+
+
+def test_readings_by_row_and_column_follow_a_changed_layout(layout):
+    records = [{"timestamp": "2024-03-05T10:00:00Z", "row": 2, "column": 3.5, "light[lx]": 100},
+               {"timestamp": "2024-03-05T10:00:00Z", "plant": "4-6", "light[lx]": 200},
+               {"timestamp": "2024-03-05T10:00:00Z", "x": 3.0, "y": 2.0, "light[lx]": 300}]
+    r = parse_readings(records, layout)
+    assert r.by_layout().tolist() == [True, True, False]
+    assert np.allclose(r.row[:2], [2, 4]) and np.allclose(r.column[:2], [3.5, 6]) and np.isnan(r.row[2])
+    wider = Layout(rows=4, columns=6, row_spacing=3.0, plant_spacing=1.0, origin=(0.0, 0.0), orientation_deg=90)
+    moved = r.placed(wider)
+    assert np.allclose([moved.x[0], moved.y[0]], wider.position_rc(2, 3.5))
+    assert np.allclose([moved.x[1], moved.y[1]], wider.position("4-6"))
+    assert (moved.x[2], moved.y[2]) == (3.0, 2.0)  # given in metres: stays
+    assert np.allclose([r.x[0], r.y[0]], layout.position_rc(2, 3.5))  # the original is untouched
+
+
+def test_layout_size_is_capped():
+    Layout(rows=100, columns=1000, row_spacing=1.0, plant_spacing=0.5)  # 100 000 positions: the most
+    with pytest.raises(PhenoMVSError, match="100001 plant positions, more than 100000"):
+        Layout(rows=100_001, columns=1, row_spacing=1.0, plant_spacing=0.5)
+    with pytest.raises(PhenoMVSError, match="more than 100000"):
+        Layout.from_dict({"rows": 3000, "columns": 3000, "row_spacing": 1.6, "plant_spacing": 0.5})

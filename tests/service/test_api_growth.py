@@ -23,7 +23,7 @@ from phenomvs.growth import parse_observations, parse_readings, parse_yield
 from phenomvs.growth import synth_climate as sc
 from phenomvs.growth.compare import compare
 from phenomvs.growth.curves import fit_growth, growth_rates, logistic
-from phenomvs.growth.layout import parse_code
+from phenomvs.growth.layout import Layout, parse_code
 from phenomvs.growth.maps import environment_map, plant_environment
 from phenomvs.growth.observations import OBSERVABLE
 from phenomvs.growth.selection import select_plants
@@ -34,6 +34,7 @@ from phenomvs.store.db import make_engine, transaction
 from phenomvs.store.growth_models import EnvironmentReading, GrowthUpload, ManualMeasurement, YieldRecord
 from phenomvs.store.models import Artifact, Base, Capture, CaptureSource, Observation, Plant
 from phenomvs.store.storage import LocalStorage
+from phenomvs_api.growth_schemas import CompareOut
 
 API = "/api/v1"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -555,6 +556,165 @@ def test_reference_cloud_report_recovers_a_known_motion(client, world, sessions,
     assert client.get(f"{url}/report", params={"refresh": True}, headers=h).json()["cached"] is False
     assert client.get(f"{API}/projects/{world['other']}/captures/{capture}/reference/report",
                       headers=world["outsider"].headers).status_code == 404
+
+
+# ----------------------------------------------------------------- bad times, yields, layout changes and caps
+
+
+def test_times_outside_the_years_held_are_bad_rows_not_errors(client, world, sessions):
+    """Year 1 at +05:00 and year 9999 at -12:00 are valid ISO 8601 but no UTC datetime: 422 naming the row."""
+    pid, h = world["pid"], world["member"].headers
+    for moment in ("0001-01-01T00:00:00+05:00", "9999-12-31T23:59:59-12:00"):
+        body = f"timestamp,x,y,light[lx]\n2024-03-01T12:00:00Z,1,1,4\n{moment},1,1,4\n".encode()
+        answer = _post_table(client, f"{API}/projects/{pid}/environment/readings", body, h)
+        assert answer.status_code == 422, answer.text
+        problems = answer.json()["error"]["detail"]["problems"]
+        assert [p["row"] for p in problems] == [3] and "outside the years 1900 to 2199" in problems[0]["reason"]
+    client.post(f"{API}/projects/{pid}/plants", json={"code": "1-1"}, headers=h)
+    manual = _post_table(client, f"{API}/projects/{pid}/validation/manual",
+                         b"plant,date,trait,value,unit\n1-1,9999-12-31T23:59:59-12:00,plant_height,42,cm\n", h)
+    assert manual.status_code == 422 and manual.json()["error"]["detail"]["problems"][0]["row"] == 2
+    yields = _post_table(client, f"{API}/projects/{pid}/yields",
+                         b"plant,harvested_at,fruit_count\n1-1,0001-01-01T00:00:00+05:00,3\n", h)
+    assert yields.status_code == 422 and "outside the years" in yields.json()["error"]["message"]
+    assert _count(sessions, EnvironmentReading) == 0 and _count(sessions, GrowthUpload) == 0
+    window = client.get(f"{API}/projects/{pid}/environment/map", headers=h,
+                        params={"variable": "light", "to": "9999-12-31T23:59:59-12:00"})
+    assert window.status_code == 422 and "to: time" in window.json()["error"]["message"], window.text
+
+
+def test_yield_upload_with_a_misspelt_column_or_an_empty_row_is_refused(client, world, sessions):
+    pid, h = world["pid"], world["member"].headers
+    for code in ("1-1", "1-2"):
+        client.post(f"{API}/projects/{pid}/plants", json={"code": code}, headers=h)
+    misspelt = _post_table(client, f"{API}/projects/{pid}/yields",
+                           b"plant,fruit_count,fruit_wieght[g]\n1-1,10,1200\n1-2,8,900\n", h)
+    assert misspelt.status_code == 422, misspelt.text
+    problems = misspelt.json()["error"]["detail"]["problems"]
+    assert [p["row"] for p in problems] == [2, 3] and "fruit_wieght[g]" in problems[0]["reason"]
+    blank = _post_table(client, f"{API}/projects/{pid}/yields",
+                        b"plant,fruit_count,fruit_weight[g]\n1-1,,\n1-2,8,900\n", h)
+    assert blank.status_code == 422
+    assert blank.json()["error"]["detail"]["problems"] == [{"row": 2, "reason": "no fruit_count or fruit_weight "
+                                                                               "value"}]
+    assert _count(sessions, YieldRecord) == 0 and _count(sessions, GrowthUpload) == 0
+
+
+def test_readings_by_row_and_column_follow_a_layout_change(client, world, sessions):
+    """A sensor given as row/column stands between the same plants after the spacing changes; one given in
+    metres stays where it was given; maps and the listing use the current places."""
+    pid, h = world["pid"], world["member"].headers
+    data = _readings_csv(days=0.25)
+    assert _post_table(client, f"{API}/projects/{pid}/environment/readings", data, h).status_code == 201
+    metres = [{"timestamp": "2024-02-26T01:00:00Z", "sensor": "fixed", "x": 1.25, "y": 2.5, "variable": "co2",
+               "value": 420, "unit": "ppm"}]
+    assert _post_table(client, f"{API}/projects/{pid}/environment/readings", json.dumps(metres).encode(), h,
+                       "application/json").status_code == 201
+    changed = Layout.from_dict({**LAYOUT.as_dict(), "row_spacing": LAYOUT.row_spacing * 2,
+                                "plant_spacing": LAYOUT.plant_spacing * 3, "origin": [0.5, 0.25]})
+    assert client.put(f"{API}/projects/{pid}/layout", json=changed.as_dict(), headers=h).status_code == 200
+
+    source = {r["sensor"]: (float(r["row"]), float(r["column"])) for r in sc.sensor_readings(LAYOUT, days=0.25)}
+    got = client.get(f"{API}/projects/{pid}/environment/map", params={"variable": "light"}, headers=h)
+    assert got.status_code == 200, got.text
+    sensors = got.json()["sensors"]
+    assert len(sensors) == len(source)
+    for sensor in sensors:
+        assert [sensor["x"], sensor["y"]] == pytest.approx(list(changed.position_rc(*source[sensor["name"]])))
+    core = environment_map(parse_readings(data, layout=changed, name="r.csv"), changed, "light")
+    np.testing.assert_allclose(np.array(got.json()["grid"]), core.grid, rtol=1e-9)
+
+    listed = client.get(f"{API}/projects/{pid}/environment/readings", params={"limit": 1000},
+                        headers=h).json()["items"]
+    by_row = next(r for r in listed if r["sensor"] != "fixed")
+    assert by_row["by_layout"] is True
+    assert [by_row["x"], by_row["y"]] == pytest.approx(list(changed.position_rc(by_row["row"], by_row["column"])))
+    fixed = next(r for r in listed if r["sensor"] == "fixed")
+    assert fixed["by_layout"] is False and (fixed["x"], fixed["y"]) == (1.25, 2.5)
+    with sessions() as session:  # what is stored: the upload's own row/column, and the flag
+        flags = dict(session.execute(select(EnvironmentReading.sensor, EnvironmentReading.by_layout)).all())
+    assert flags["fixed"] is False and all(v is True for k, v in flags.items() if k != "fixed")
+
+
+def test_layout_and_map_grid_are_capped(client, world):
+    pid, h = world["pid"], world["member"].headers
+    big = client.put(f"{API}/projects/{pid}/layout", json={**LAYOUT.as_dict(), "rows": 3000, "columns": 3000},
+                     headers=h)
+    assert big.status_code == 422 and "9000000 plant positions, more than 100000" in big.json()["error"]["message"]
+    assert client.get(f"{API}/projects/{pid}/layout", headers=h).json()["rows"] == LAYOUT.rows  # unchanged
+    assert _post_table(client, f"{API}/projects/{pid}/environment/readings", _readings_csv(days=0.25),
+                       h).status_code == 201
+    fine = client.get(f"{API}/projects/{pid}/environment/map", params={"variable": "light", "resolution": 1e-9},
+                      headers=h)
+    assert fine.status_code == 200
+    body = fine.json()
+    assert max(len(body["x"]), len(body["y"])) <= 251 and body["resolution"] > 1e-3
+
+
+def test_compare_skips_plants_without_a_place_and_takes_a_plant_filter(client, world, sessions):
+    pid, member, h = world["pid"], world["member"].headers, world["viewer"].headers
+    codes = ["1-1", "1-6", "2-2", "3-5", "4-1", "4-6"]
+    observations = sc.cohort_observations(LAYOUT, codes, captures=5, seed=4)
+    control = [{**r, "plant": "control"} for r in observations if r["plant"] == "1-1"]
+    assert client.post(f"{API}/projects/{pid}/plants", json={"code": "control"}, headers=member).status_code == 201
+    _insert_observations(sessions, pid, observations + control)
+    data = _readings_csv()
+    assert _post_table(client, f"{API}/projects/{pid}/environment/readings", data, member).status_code == 201
+    got = client.get(f"{API}/projects/{pid}/growth/compare", params={"variable": "light"}, headers=h)
+    assert got.status_code == 200, got.text
+    body = got.json()
+    assert body["skipped"] == [{"plant": "control", "reason": "not a row-column code of the layout, so it has no "
+                                                              "place on the map"}]
+    readings = parse_readings(data, layout=LAYOUT, name="r.csv")
+    environment = plant_environment([environment_map(readings, LAYOUT, v) for v in readings.variables()])
+    core = compare(parse_observations(observations), environment, "light", "plant_height")
+    assert (body["groups"]["high"], body["groups"]["low"]) == (core["groups"]["high"], core["groups"]["low"])
+    assert body["final"]["statistic"] == pytest.approx(core["final"]["statistic"], rel=1e-6)
+    CompareOut.model_validate(body)  # the answer has the documented shape
+
+    some = ["1-1", "1-6", "4-1", "4-6"]
+    narrowed = client.get(f"{API}/projects/{pid}/growth/compare", headers=h,
+                          params={"variable": "light", "plants": ",".join(some)})
+    assert narrowed.status_code == 200, narrowed.text
+    groups = narrowed.json()["groups"]
+    assert sorted(groups["high"] + groups["low"] + groups["left_out"]) == some
+    assert narrowed.json()["skipped"] == []
+    core = compare(parse_observations(observations).subset(plants=some), environment, "light", "plant_height")
+    assert narrowed.json()["final"]["p"] == pytest.approx(core["final"]["p"], rel=1e-6)
+    absent = client.get(f"{API}/projects/{pid}/growth/compare", headers=h,
+                        params={"variable": "light", "plants": "1-1,3-3"})
+    assert absent.status_code == 422 and "3-3" in absent.json()["error"]["message"]
+
+
+def test_compare_and_manual_report_are_documented_models(client, world):
+    spec = client.get(f"{API}/openapi.json").json()
+    paths = spec["paths"]
+
+    def schema_ref(path: str) -> str:
+        return paths[path]["get"]["responses"]["200"]["content"]["application/json"]["schema"]["$ref"]
+
+    assert schema_ref("/api/v1/projects/{project_id}/growth/compare").endswith("/CompareOut")
+    assert schema_ref("/api/v1/projects/{project_id}/validation/manual/report").endswith("/ManualReportOut")
+    schemas = spec["components"]["schemas"]
+    assert {"groups", "curves", "final", "rate", "correlations", "yield", "skipped"} <= set(
+        schemas["CompareOut"]["properties"])
+    assert {"traits", "pairs", "unmatched", "tolerance_days"} <= set(schemas["ManualReportOut"]["properties"])
+    assert "bland_altman" in schemas["TraitAccuracyOut"]["properties"]
+    params = {p["name"] for p in paths["/api/v1/projects/{project_id}/growth/compare"]["get"]["parameters"]}
+    assert "plants" in params
+
+
+def test_selection_counts_a_repeated_variable_once(client, world):
+    pid, h = world["pid"], world["viewer"].headers
+    assert _post_table(client, f"{API}/projects/{pid}/environment/readings", _readings_csv(days=0.25),
+                       world["member"].headers).status_code == 201
+    once = client.get(f"{API}/projects/{pid}/environment/selection", params={"k": 3, "variables": "light"},
+                      headers=h).json()
+    twice = client.get(f"{API}/projects/{pid}/environment/selection", params={"k": 3, "variables": "light, light"},
+                       headers=h).json()
+    assert twice["variables"] == ["light"] and twice["choices"] == once["choices"]
+    blank = client.get(f"{API}/projects/{pid}/environment/selection", params={"k": 3, "variables": " , "}, headers=h)
+    assert blank.status_code == 422 and "names no variable" in blank.json()["error"]["message"]
 
 
 # ----------------------------------------------------------------- auth

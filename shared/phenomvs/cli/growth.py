@@ -170,7 +170,7 @@ def run_fit(args: argparse.Namespace) -> int:
 
 def run_compare(args: argparse.Namespace) -> int:
     from phenomvs.growth import parse_observations, parse_yield
-    from phenomvs.growth.compare import compare
+    from phenomvs.growth.compare import compare, placed_plants
     from phenomvs.growth.curves import fit_cohort
     from phenomvs.growth.figures import growth_png
     from phenomvs.growth.maps import plant_environment
@@ -180,10 +180,7 @@ def run_compare(args: argparse.Namespace) -> int:
     obs = parse_observations(args.observations, timezone=args.timezone)
     layout, readings = load_inputs(args)
     start, end = window(args)
-    unknown = [p for p in obs.plants() if p not in set(layout.codes())]
-    if unknown:
-        raise PhenoMVSError(f"plant(s) {', '.join(unknown[:5])} are not row-column codes of the layout "
-                            f"({layout.rows} x {layout.columns})")
+    obs, skipped = placed_plants(obs, layout.codes())
     if args.variable not in readings.units:
         raise PhenoMVSError(f"no readings of {args.variable}; the readings have {', '.join(readings.variables())}")
     maps = [build_map(readings, layout, v, args, start, end) for v in readings.variables()]
@@ -192,6 +189,7 @@ def run_compare(args: argparse.Namespace) -> int:
     split = args.split if args.split.strip().lower() == "median" else _number(args.split)
     result = compare(obs, environment, args.variable, args.trait, split=split, test=args.test, yields=yields)
     result["units"] = {**{v: readings.units[v] for v in readings.variables()}, args.trait: OBSERVABLE[args.trait]}
+    result["skipped"] = skipped
     if args.png is not None:
         growth_png(obs.subset(traits=[args.trait]), args.trait, fit_cohort(obs, args.trait), comparison=result,
                    path=args.png)
@@ -203,6 +201,8 @@ def run_compare(args: argparse.Namespace) -> int:
     vunit = readings.units[args.variable]
     print(f"{args.variable} split at {g['threshold']:.4g} {vunit} ({g['rule']}): high {', '.join(g['high'])}; "
           f"low {', '.join(g['low'])}" + (f"; on the median: {', '.join(g['left_out'])}" if g["left_out"] else ""))
+    if skipped:
+        print(f"skipped (not in the layout): {', '.join(s['plant'] for s in skipped)}")
     curves = result["curves"]
     rows = [[f"{day:.0f}", _fmt(h), _fmt(lo), _fmt(diff), _fmt(t["p"])]
             for day, h, lo, diff, t in zip(curves["days"], curves["high"]["mean"], curves["low"]["mean"],

@@ -12,7 +12,8 @@
 - :func:`correlations`: Pearson's r and Spearman's rho with their p-values of a per-plant
   metric against each environmental variable.
 - :func:`compare`: all of it for one trait and variable, JSON-able; yields (fruit count
-  and weight per plant) go through :func:`compare_values`.
+  and weight per plant) go through :func:`compare_values`; :func:`placed_plants` leaves out
+  (and lists) observed plants that have no place in the layout.
 """
 
 from __future__ import annotations
@@ -181,6 +182,32 @@ def compare_values(values: dict[str, float], groups: Groups, test: str = "welch"
     """Test per-plant ``values`` (a final trait value, a rate, a yield) of the high against the low group."""
     return group_test([values[c] for c in groups.high if c in values],
                        [values[c] for c in groups.low if c in values], test)
+
+
+def placed_plants(obs: Observations, codes, plants=None) -> tuple[Observations, list[dict]]:
+    """``(observations of the plants to compare, skipped)``: a comparison by environment needs a place.
+
+    ``codes`` are the layout's plant codes; ``plants`` (codes, optional) narrows the cohort
+    first, each one must have observations. A plant that is not a code of the layout (a
+    "control" plant, a name) has no place on the map and so no environment value: it is
+    left out and listed in ``skipped`` as ``{"plant", "reason"}``, not a reason to refuse
+    the whole comparison.
+    """
+    observed = obs.plants()
+    if plants is not None:
+        wanted = list(dict.fromkeys(str(p).strip() for p in plants if str(p).strip()))
+        absent = [p for p in wanted if p not in set(observed)]
+        if not wanted or absent:
+            raise PhenoMVSError(f"plant(s) {', '.join(absent[:5]) or '(none given)'} have no observations to compare"
+                                f"; observed: {', '.join(observed[:10])}{' ...' if len(observed) > 10 else ''}")
+        observed = [p for p in observed if p in set(wanted)]
+    known = set(codes)
+    skipped = [{"plant": p, "reason": "not a row-column code of the layout, so it has no place on the map"}
+               for p in observed if p not in known]
+    kept = [p for p in observed if p in known]
+    if not kept:
+        raise PhenoMVSError(f"none of the plants {', '.join(observed[:5])} is a row-column code of the layout")
+    return obs.subset(plants=kept), skipped
 
 
 def compare(obs: Observations, environment: dict[str, dict[str, float]], variable: str, trait: str,

@@ -42,6 +42,11 @@ def plant_code(row: int, column: int) -> str:
     return f"{int(row)}-{int(column)}"
 
 
+#: Most plant positions (rows x columns) of a layout. Every map and selection interpolates at each one
+#: (a 3000 x 3000 layout made one map take 88 s and 137 MB); a greenhouse holds a few thousand plants.
+MAX_POSITIONS = 100_000
+
+
 @dataclass(frozen=True)
 class Landmark:
     """A named feature of the greenhouse: one point, or a polyline (a wall-long wet curtain).
@@ -74,6 +79,10 @@ class Layout:
     def __post_init__(self) -> None:
         if int(self.rows) < 1 or int(self.columns) < 1:
             raise PhenoMVSError(f"a layout needs at least one row and one column, got {self.rows} x {self.columns}")
+        if int(self.rows) * int(self.columns) > MAX_POSITIONS:
+            raise PhenoMVSError(f"a layout of {self.rows} rows x {self.columns} columns has "
+                                f"{int(self.rows) * int(self.columns)} plant positions, more than {MAX_POSITIONS}: "
+                                "every map interpolates at each position")
         for label, value in (("row_spacing", self.row_spacing), ("plant_spacing", self.plant_spacing)):
             if not (math.isfinite(value) and value > 0):
                 raise PhenoMVSError(f"layout {label} must be a positive number of metres, got {value!r}")

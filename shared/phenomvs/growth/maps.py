@@ -21,8 +21,9 @@ from phenomvs.growth.layout import Layout
 from phenomvs.growth.readings import Readings, SensorValues
 from phenomvs.growth.tables import iso_time
 
-#: At most this many grid cells on a side (a finer ``resolution`` is coarsened to it).
-MAX_CELLS = 400
+#: At most this many grid cells on the longer side (a finer ``resolution`` is coarsened to it), so a
+#: map holds at most 250 x 250 cells however fine the step asked: its JSON stays about a megabyte.
+MAX_CELLS = 250
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,6 +44,7 @@ class EnvironmentMap:
     plants: dict[str, float]
     sensors: SensorValues
     loo: dict
+    resolution: float = float("nan")  #: the grid step used, m (coarser than asked past MAX_CELLS)
 
     def as_dict(self) -> dict:
         """JSON-able: the grid as nested lists (rows = y), plants, sensors, window and scores."""
@@ -50,6 +52,7 @@ class EnvironmentMap:
             "variable": self.variable, "unit": self.unit, "method": self.method, "options": dict(self.options),
             "window": {"start": iso_time(self.sensors.start), "end": iso_time(self.sensors.end),
                        "statistic": self.sensors.statistic},
+            "resolution": self.resolution,
             "x": self.x.tolist(), "y": self.y.tolist(), "grid": self.grid.tolist(),
             "range": {"min": float(self.grid.min()), "max": float(self.grid.max())},
             "plants": dict(self.plants),
@@ -65,8 +68,9 @@ def environment_map(readings: Readings, layout: Layout, variable: str, start: fl
     """Interpolate ``variable`` over the layout for the window ``start``..``end`` (s UTC, None: open).
 
     ``resolution`` is the grid step in metres (default a quarter of the smaller
-    spacing); ``statistic`` reduces each sensor's readings in the window; ``power``
-    and ``neighbours`` are IDW's, ``variogram`` kriging's.
+    spacing; coarsened so that the longer side has at most :data:`MAX_CELLS` cells, the
+    step used is ``EnvironmentMap.resolution``); ``statistic`` reduces each sensor's
+    readings in the window; ``power`` and ``neighbours`` are IDW's, ``variogram`` kriging's.
     """
     sensors = readings.sensor_values(variable, start, end, statistic)
     xmin, xmax, ymin, ymax = layout.extent()
@@ -86,7 +90,7 @@ def environment_map(readings: Readings, layout: Layout, variable: str, start: fl
     plants = {code: float(v) for code, v in zip(codes, values[len(query):])}
     loo = leave_one_out(sensors.xy, sensors.values, method=method, **options)
     return EnvironmentMap(variable=variable, unit=sensors.unit, method=method, options=options, x=x, y=y,
-                          grid=grid, plants=plants, sensors=sensors, loo=loo)
+                          grid=grid, plants=plants, sensors=sensors, loo=loo, resolution=float(step))
 
 
 def plant_environment(maps: list[EnvironmentMap]) -> dict[str, dict[str, float]]:

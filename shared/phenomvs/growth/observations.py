@@ -23,6 +23,8 @@ import numpy as np
 from phenomvs.errors import PhenoMVSError
 from phenomvs.growth.tables import (
     UploadError,
+    check_moment,
+    check_seconds,
     is_blank,
     iso_time,
     load_records,
@@ -121,28 +123,40 @@ def parse_observations(source, timezone: str | None = None, name: str | None = N
     bad record.
     """
     records, source_name, row_unit = load_records(source, name)
-    if not records:
+    return _observations_of([(number, [record], []) for number, record in records], source_name, row_unit,
+                            resolve_timezone(timezone), need_time)
+
+
+def _observations_of(numbered: list[tuple[int, list, list[str]]], source_name: str, row_unit: str, tzinfo,
+                     need_time: bool) -> Observations:
+    """Observations of ``[(number, [observation record, ...], [reason, ...]), ...]``: a numbered upload
+    record may stand for several observations (a wide yield row) and may already be known bad
+    (its reasons); every bad record is reported once, with all its reasons, under its own number."""
+    if not numbered:
         raise PhenoMVSError(f"{source_name} holds no records")
-    tzinfo = resolve_timezone(timezone)
     rows, problems = [], []
     seen: dict[tuple, int] = {}
     skipped = 0
-    for number, record in records:
-        if isinstance(record, dict) and _is_list_trait(str(record.get("trait", "")).strip()):
-            skipped += 1
-            continue
-        try:
-            row = _parse_record(record, tzinfo, need_time)
-        except ValueError as exc:
-            problems.append({"row": number, "reason": str(exc)})
-            continue
-        key = (row[0], row[1], row[2])
-        if key in seen and not np.isnan(row[1]):
-            problems.append({"row": number, "reason": f"repeats {row[0]} {row[2]} at {iso_time(row[1])} "
-                                                      f"({row_unit} {seen[key]})"})
-            continue
-        seen[key] = number
-        rows.append(row)
+    for number, records, known in numbered:
+        reasons = list(known)
+        for record in records:
+            if isinstance(record, dict) and _is_list_trait(str(record.get("trait", "")).strip()):
+                skipped += 1
+                continue
+            try:
+                row = _parse_record(record, tzinfo, need_time)
+            except ValueError as exc:
+                reasons.append(str(exc))
+                continue
+            key = (row[0], row[1], row[2])
+            if key in seen and not np.isnan(row[1]):
+                reasons.append(f"repeats {row[0]} {row[2]} at {iso_time(row[1])} ({row_unit} {seen[key]})")
+                continue
+            seen[key] = number
+            if not reasons:
+                rows.append(row)
+        if reasons:
+            problems.append({"row": number, "reason": "; ".join(reasons)})
     if problems:
         raise UploadError(source_name, problems, row_unit)
     if not rows:
@@ -152,29 +166,62 @@ def parse_observations(source, timezone: str | None = None, name: str | None = N
                         np.array(trait, dtype=object), np.array(value, dtype=np.float64), skipped=skipped)
 
 
+#: Columns of a wide yield record besides its values (``plant_code``: the store's export names it so).
+YIELD_KEYS = ("plant", "plant_code") + TIME_KEYS
+_YIELD_VALUE = re.compile(r"^\s*(fruit_count|fruit_weight)\s*(?:\[(.*)\])?\s*$")
+
+
+def wide_yield_record(record) -> tuple[list, list[str]]:
+    """One upload record of a yield table -> ``([observation record, ...], [reason, ...])``.
+
+    A long record (with ``trait``), a non-object or a CSV line already known bad passes as it
+    is, for :func:`parse_observations` to judge. A wide record ``plant, fruit_count,
+    fruit_weight[g]`` (optional harvest time) gives one observation per non-empty value; a
+    column that is none of these (a typo such as ``fruit_wieght[g]`` would silently lose the
+    weights) and a record with no value at all (nothing to store: a harvest typed half-way)
+    are reasons to refuse it.
+    """
+    if not isinstance(record, dict) or "trait" in record or "__error__" in record:
+        return [record], []
+    base = {k: v for k, v in record.items() if str(k).strip().lower() in YIELD_KEYS}
+    out, reasons = [], []
+    for key, raw in record.items():
+        if str(key).strip().lower() in YIELD_KEYS:
+            continue
+        m = _YIELD_VALUE.match(str(key))
+        if m is None:
+            reasons.append(f"column {str(key)!r} is not a yield column (plant, harvested_at, fruit_count, "
+                           "fruit_weight[g]; or the long form plant, trait, value, unit)")
+        elif not is_blank(raw):
+            out.append({**base, "trait": m.group(1), "value": raw,
+                        "unit": m.group(2) or ("count" if m.group(1) == "fruit_count" else "")})
+    if not out and not reasons:
+        reasons.append("no fruit_count or fruit_weight value")
+    return out, reasons
+
+
 def wide_yield_records(source, name: str | None = None) -> list[dict]:
     """Yield records in the wide form ``plant, fruit_count, fruit_weight[g]`` (optional ``harvested_at``)
-    turned into observation records, for :func:`parse_observations` (``need_time=False``)."""
-    records, source_name, _ = load_records(source, name)
+    turned into observation records; ``ValueError`` naming the first bad record (see :func:`parse_yield`)."""
+    records, _, row_unit = load_records(source, name)
     out = []
-    for _number, record in records:
-        if not isinstance(record, dict) or "trait" in record:
-            out.append(record)
-            continue
-        base = {k: v for k, v in record.items() if str(k).lower() in ("plant",) + TIME_KEYS}
-        for key, raw in record.items():
-            m = re.match(r"^\s*(fruit_count|fruit_weight)\s*(?:\[(.+)\])?\s*$", str(key))
-            if m and not is_blank(raw):
-                out.append({**base, "trait": m.group(1), "value": raw,
-                            "unit": m.group(2) or ("count" if m.group(1) == "fruit_count" else "")})
+    for number, record in records:
+        converted, reasons = wide_yield_record(record)
+        if reasons:
+            raise ValueError(f"{row_unit} {number}: {'; '.join(reasons)}")
+        out.extend(converted)
     return out
 
 
 def parse_yield(source, timezone: str | None = None, name: str | None = None) -> Observations:
-    """Yield records, long (observation) or wide (``plant, fruit_count, fruit_weight[g]``) form, dated or not."""
-    records, source_name, _ = load_records(source, name)
-    return parse_observations(wide_yield_records([r for _, r in records], source_name), timezone,
-                              name=source_name, need_time=False)
+    """Yield records, long (observation) or wide (``plant, fruit_count, fruit_weight[g]``) form, dated or not.
+
+    Every bad record is reported under its own line or place (unknown columns and records without
+    any value included), and then nothing is imported.
+    """
+    records, source_name, row_unit = load_records(source, name)
+    numbered = [(number, *wide_yield_record(record)) for number, record in records]
+    return _observations_of(numbered, source_name, row_unit, resolve_timezone(timezone), need_time=False)
 
 
 def observations_from_result(plant: str, captured_at: str, result: dict) -> list[dict]:
@@ -207,7 +254,10 @@ def _parse_record(record, tzinfo, need_time: bool) -> tuple[str, float, str, flo
         reasons.append("no plant")
     time = float("nan")
     if "time" in lower and isinstance(lower["time"], (int, float)) and not isinstance(lower["time"], bool):
-        time = float(lower["time"])
+        try:
+            time = check_seconds(float(lower["time"]))
+        except ValueError as exc:
+            reasons.append(str(exc))
     else:
         time_key = next((k for k in TIME_KEYS if not is_blank(lower.get(k))), None)
         if time_key is None:
@@ -218,7 +268,10 @@ def _parse_record(record, tzinfo, need_time: bool) -> tuple[str, float, str, flo
                 reasons.append("captured_at has no time zone")
             else:
                 moment = lower[time_key]
-                time = (moment if moment.tzinfo else moment.replace(tzinfo=tzinfo)).timestamp()
+                try:
+                    time = check_moment(moment if moment.tzinfo else moment.replace(tzinfo=tzinfo))
+                except ValueError as exc:
+                    reasons.append(str(exc))
         else:
             text = str(lower[time_key]).strip()
             try:

@@ -17,8 +17,9 @@ Record format (CSV columns or JSON keys; names are case-insensitive):
   - *long*: columns ``variable``, ``value``, ``unit``.
 
 Units are converted to the canonical one of their quantity (:mod:`phenomvs.growth.units`:
-°F -> °C, klx -> lx ...); unknown units, a unit of the wrong quantity for a well-known
-variable (humidity in °C) and implausible values are refused. Every bad record is
+°F -> °C, klx -> lx ...); a unit outside that table is kept as given for any other variable
+(``soil_moisture[m³/m³]``), refused for a well-known one, and a unit of the wrong quantity
+for a well-known variable (humidity in °C) and implausible values are refused. Every bad record is
 reported with its line (CSV) or place (JSON) and reason, and then nothing is imported
 (:class:`phenomvs.growth.tables.UploadError`).
 """
@@ -26,7 +27,7 @@ reported with its line (CSV) or place (JSON) and reason, and then nothing is imp
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -55,7 +56,10 @@ class Readings:
 
     ``time`` (N,) seconds since 1970 UTC; ``x``, ``y`` (N,) metres on the floor plan;
     ``variable`` (N,) names; ``value`` (N,) floats; ``sensor`` (N,) names;
-    ``units`` maps each variable to its canonical unit.
+    ``units`` maps each variable to its canonical unit. ``row``, ``column`` (N,) are the
+    layout place of readings located by row/column or plant (NaN for those located by
+    ``x``/``y``), so their ``x``/``y`` can follow a later change of the layout
+    (:meth:`placed`); None when no reading was located so.
     """
 
     time: np.ndarray
@@ -65,9 +69,35 @@ class Readings:
     value: np.ndarray
     sensor: np.ndarray
     units: dict[str, str]
+    row: np.ndarray | None = None
+    column: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.value)
+
+    def by_layout(self) -> np.ndarray:
+        """Boolean mask (N,) of the readings located by layout row/column (or plant code)."""
+        if self.row is None or self.column is None:
+            return np.zeros(len(self), dtype=bool)
+        return np.isfinite(self.row) & np.isfinite(self.column)
+
+    def placed(self, layout: Layout) -> Readings:
+        """These readings with the ``x``/``y`` of those located by row/column recomputed from ``layout``.
+
+        A sensor given as "row 2, column 3.5" stands between those plants whatever the spacing: when
+        the layout changes after the upload, the metres stored then are stale, its row and column are not.
+        """
+        mask = self.by_layout()
+        if not mask.any():
+            return self
+        u, v = layout.axes
+        origin = np.asarray(layout.origin, dtype=np.float64)
+        x, y = self.x.copy(), self.y.copy()
+        dc = (self.column[mask] - 1.0) * layout.plant_spacing
+        dr = (self.row[mask] - 1.0) * layout.row_spacing
+        x[mask] = origin[0] + dc * u[0] + dr * v[0]
+        y[mask] = origin[1] + dc * u[1] + dr * v[1]
+        return replace(self, x=x, y=y)
 
     def variables(self) -> list[str]:
         return sorted(self.units)
@@ -161,7 +191,7 @@ def parse_readings(source, layout: Layout | None = None, timezone: str | None = 
     records, source_name, row_unit = load_records(source, name)
     tzinfo = resolve_timezone(timezone)
     problems: list[dict] = []
-    rows: list[tuple] = []  # (number, time, x, y, sensor, variable, value, quantity, unit)
+    rows: list[tuple] = []  # (number, time, x, y, sensor, variable, value, quantity, unit, row, column)
     if not records:
         raise PhenoMVSError(f"{source_name} holds no readings")
     for number, record in records:
@@ -171,7 +201,7 @@ def parse_readings(source, layout: Layout | None = None, timezone: str | None = 
             problems.append({"row": number, "reason": str(exc)})
     # One quantity per variable: the first one seen sets it, rows with another are bad.
     quantity_of: dict[str, tuple[str, str]] = {}
-    for number, *_, variable, _value, quantity, unit in rows:
+    for number, *_, variable, _value, quantity, unit, _row, _column in rows:
         first = quantity_of.setdefault(variable, (quantity, unit))
         if first[0] != quantity:
             problems.append({"row": number, "reason": f"{variable} in {unit} ({quantity}) but earlier records give "
@@ -188,7 +218,8 @@ def parse_readings(source, layout: Layout | None = None, timezone: str | None = 
     return Readings(time=np.array(columns[1], dtype=np.float64), x=np.array(columns[2], dtype=np.float64),
                     y=np.array(columns[3], dtype=np.float64), sensor=np.array(columns[4], dtype=object),
                     variable=np.array(columns[5], dtype=object), value=np.array(columns[6], dtype=np.float64),
-                    units=units)
+                    units=units, row=np.array(columns[9], dtype=np.float64),
+                    column=np.array(columns[10], dtype=np.float64))
 
 
 def _parse_record(record, layout: Layout | None, tzinfo) -> list[tuple]:
@@ -222,16 +253,18 @@ def _parse_record(record, layout: Layout | None, tzinfo) -> list[tuple]:
     if reasons:
         raise ValueError("; ".join(reasons))
     sensor = str(lower["sensor"]).strip() if not is_blank(lower.get("sensor")) else f"({xy[0]:.3f}, {xy[1]:.3f})"
-    return [(time, xy[0], xy[1], sensor, variable, value, quantity, unit) for variable, value, quantity, unit in values]
+    return [(time, xy[0], xy[1], sensor, variable, value, quantity, unit, xy[2], xy[3])
+            for variable, value, quantity, unit in values]
 
 
-def _location(lower: dict, layout: Layout | None) -> tuple[float, float]:
+def _location(lower: dict, layout: Layout | None) -> tuple[float, float, float, float]:
+    """``(x, y, row, column)`` of a record: metres, and the layout place (NaN, NaN when given as x/y)."""
     has = {k: not is_blank(lower.get(k)) for k in ("row", "column", "x", "y", "plant")}
     given = [k for k in ("row", "column", "x", "y", "plant") if has[k]]
     if has["x"] or has["y"]:
         if not (has["x"] and has["y"]) or has["row"] or has["column"] or has["plant"]:
             raise ValueError(f"location needs x and y, or row and column, or plant; got {', '.join(given)}")
-        return parse_number(lower["x"], "x"), parse_number(lower["y"], "y")
+        return parse_number(lower["x"], "x"), parse_number(lower["y"], "y"), float("nan"), float("nan")
     if has["row"] or has["column"] or has["plant"]:
         if layout is None:
             raise ValueError("a row/column or plant location needs the greenhouse layout (or give x and y)")
@@ -250,7 +283,7 @@ def _location(lower: dict, layout: Layout | None) -> tuple[float, float]:
             raise ValueError(f"row {row:g}, column {column:g} is outside the layout "
                              f"({layout.rows} rows x {layout.columns} columns)")
         p = layout.position_rc(row, column)
-        return float(p[0]), float(p[1])
+        return float(p[0]), float(p[1]), float(row), float(column)
     raise ValueError("no location (x and y, row and column, or plant)")
 
 

@@ -30,6 +30,13 @@ from phenomvs.errors import PhenoMVSError
 LIST_KEYS = ("records", "readings", "observations", "measurements", "yield")
 #: Problems named in the one-line message; the rest are counted (all are in ``problems``).
 SHOWN_PROBLEMS = 5
+#: Times accepted, as UTC years ``[first, last]``: beyond them a stored ``datetime`` (years 1 to 9999, and
+#: a local offset pushes the edges out of it) or the store cannot hold the time, and no greenhouse reading
+#: or measurement is that old or that far ahead: such a time is a typing error.
+FIRST_YEAR, LAST_YEAR = 1900, 2199
+#: The same bounds in seconds since 1970 UTC: ``[1900-01-01T00:00:00Z, 2200-01-01T00:00:00Z)``.
+MIN_SECONDS = datetime(FIRST_YEAR, 1, 1, tzinfo=timezone.utc).timestamp()
+MAX_SECONDS = datetime(LAST_YEAR + 1, 1, 1, tzinfo=timezone.utc).timestamp()
 
 
 class UploadError(PhenoMVSError):
@@ -101,23 +108,36 @@ def _json_records(text: str, name: str) -> list[tuple[int, dict]]:
 
 
 def _csv_records(text: str, name: str, delimiter: str | None = None) -> list[tuple[int, dict]]:
+    """Numbered records of CSV ``text``; a record's number is the line it starts on.
+
+    The csv module reads the records itself, so a quoted cell may hold a line break (a note,
+    a sensor name) and still be one record; blank lines and lines starting with ``#`` are skipped.
+    """
     lines = text.splitlines()
-    numbered = [(i, line) for i, line in enumerate(lines, start=1) if line.strip() and not line.lstrip().startswith("#")]
-    if not numbered:
+    first = next((i for i, line in enumerate(lines) if line.strip() and not line.lstrip().startswith("#")), None)
+    if first is None:
         raise PhenoMVSError(f"{name} is empty: a CSV upload needs a header line and records")
-    header_line = numbered[0][1]
     if delimiter is None:
-        delimiter = max((",", ";", "\t"), key=header_line.count)
-    header = [h.strip() for h in next(csv.reader([header_line], delimiter=delimiter))]
-    if len(set(header)) != len(header) or any(h == "" for h in header):
-        raise PhenoMVSError(f"{name}: the header line needs distinct, non-empty column names, got {header}")
-    records = []
-    for number, line in numbered[1:]:
-        cells = next(csv.reader(io.StringIO(line), delimiter=delimiter))
-        if len(cells) != len(header):
-            records.append((number, {"__error__": f"has {len(cells)} fields, the header has {len(header)}"}))
-            continue
-        records.append((number, {h: c.strip() for h, c in zip(header, cells)}))
+        delimiter = max((",", ";", "\t"), key=lines[first].count)
+    reader = csv.reader(io.StringIO("\n".join(lines[first:])), delimiter=delimiter)
+    header, records, end = None, [], first  # end: lines read so far (the reader counts from lines[first])
+    try:
+        for cells in reader:
+            number, end = end + 1, first + reader.line_num
+            if not cells or (len(cells) == 1 and not cells[0].strip()) or lines[number - 1].lstrip().startswith("#"):
+                continue
+            if header is None:
+                header = [h.strip() for h in cells]
+                if len(set(header)) != len(header) or any(h == "" for h in header):
+                    raise PhenoMVSError(f"{name}: the header line needs distinct, non-empty column names, "
+                                        f"got {header}")
+                continue
+            if len(cells) != len(header):
+                records.append((number, {"__error__": f"has {len(cells)} fields, the header has {len(header)}"}))
+                continue
+            records.append((number, {h: c.strip() for h, c in zip(header, cells)}))
+    except csv.Error as exc:
+        raise PhenoMVSError(f"{name}: line {first + reader.line_num}: not CSV: {exc}") from None
     return records
 
 
@@ -148,7 +168,8 @@ def parse_time(value, tzinfo=None) -> float:
 
     A time without an offset is read in ``tzinfo`` (from :func:`resolve_timezone`);
     without one it is refused, because a guess would shift every reading. A bare date
-    (``2024-03-05``) is midnight of that day. Raises ``ValueError`` with the reason.
+    (``2024-03-05``) is midnight of that day. A time outside the years :data:`FIRST_YEAR`
+    to :data:`LAST_YEAR` (UTC) is refused too. Raises ``ValueError`` with the reason.
     """
     if value is None or str(value).strip() == "":
         raise ValueError("no time given")
@@ -161,7 +182,32 @@ def parse_time(value, tzinfo=None) -> float:
         if tzinfo is None:
             raise ValueError(f"time {text!r} has no time zone: add an offset (+01:00, Z) or give a time zone")
         moment = moment.replace(tzinfo=tzinfo)
-    return moment.timestamp()
+    return check_seconds(_timestamp(moment), text)
+
+
+def _timestamp(moment: datetime) -> float:
+    """Seconds since 1970 UTC of an aware ``moment``; NaN where the offset pushes it past year 1 or 9999."""
+    try:
+        return moment.timestamp()
+    except (OverflowError, ValueError):
+        return float("nan")
+
+
+def check_seconds(seconds: float, text: str | None = None) -> float:
+    """``seconds`` (since 1970 UTC) when within :data:`FIRST_YEAR` to :data:`LAST_YEAR`, else ``ValueError``.
+
+    Every time of an upload passes here, so a time the store or :func:`iso_time` cannot hold is a
+    bad record with its reason, never a crash later.
+    """
+    if not (isinstance(seconds, (int, float)) and MIN_SECONDS <= seconds < MAX_SECONDS):
+        shown = repr(text) if text is not None else repr(seconds)
+        raise ValueError(f"time {shown} is outside the years {FIRST_YEAR} to {LAST_YEAR} (UTC)")
+    return float(seconds)
+
+
+def check_moment(moment: datetime) -> float:
+    """Seconds since 1970 UTC of an aware ``datetime``, range-checked as :func:`check_seconds`."""
+    return check_seconds(_timestamp(moment), moment.isoformat())
 
 
 def iso_time(seconds: float) -> str:

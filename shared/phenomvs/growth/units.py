@@ -2,7 +2,8 @@
 
 Each known unit belongs to one quantity and converts to that quantity's canonical unit
 by ``canonical = value * factor + offset`` (°F -> °C, klx -> lx, cm -> m ...). Units that
-are not listed are refused rather than guessed. Quantities that are not convertible
+are not listed are never guessed: a well-known variable (temperature, light ...) refuses
+them, any other variable keeps one as a quantity of its own, unconverted (:func:`own_unit`). Quantities that are not convertible
 into one another (illuminance in lx and photon flux in µmol m⁻² s⁻¹ depend on the lamp's
 spectrum) stay apart: a variable must keep one quantity throughout an upload.
 """
@@ -108,14 +109,43 @@ def lookup(unit: str) -> Unit:
     return found
 
 
+#: Longest unit text kept as it is (the store's unit column holds 32 characters).
+MAX_UNIT_LENGTH = 32
+#: Prefix of the quantity of a unit outside :data:`UNITS`: its own quantity, named by its text.
+OWN_QUANTITY = "unit:"
+
+
+def own_unit(unit: str) -> Unit:
+    """A unit not in :data:`UNITS` (``m³/m³``, ``min``) as a quantity of its own: no conversion, and it
+    compares equal only to the same text (whitespace collapsed), so two readings of a variable in
+    ``min`` and ``h`` stay apart instead of being mixed. ``ValueError`` unless the text is short
+    (:data:`MAX_UNIT_LENGTH`) and printable without brackets (a column name ``x[a[b]]`` is a typo)."""
+    text = re.sub(r"\s+", " ", str(unit).strip()).replace("μ", "µ")
+    if not text:
+        raise ValueError("no unit given")
+    if len(text) > MAX_UNIT_LENGTH:
+        raise ValueError(f"unit {text[:MAX_UNIT_LENGTH]!r}... is longer than {MAX_UNIT_LENGTH} characters")
+    if not text.isprintable() or any(c in text for c in "[](){}\"'"):
+        raise ValueError(f"unit {text!r} must be printable text without brackets or quotes")
+    return Unit(OWN_QUANTITY + text, text)
+
+
 def normalise(value: float, unit: str, variable: str | None = None) -> tuple[float, Unit]:
     """``value`` in ``unit`` -> ``(value in the canonical unit, Unit)``; ``ValueError`` explains a refusal.
 
     A well-known ``variable`` (:data:`VARIABLE_QUANTITIES`) refuses a unit of another
-    quantity, and a value outside :data:`PLAUSIBLE` is refused too.
+    quantity (an unknown one included), and a value outside :data:`PLAUSIBLE` is refused
+    too. Any other variable may come in a unit of :data:`UNITS` or in one of its own
+    (:func:`own_unit`: kept as given, unconverted), as "any other named variable with its
+    unit" asks.
     """
-    u = lookup(unit)
     allowed = VARIABLE_QUANTITIES.get((variable or "").lower())
+    try:
+        u = lookup(unit)
+    except ValueError:
+        if allowed is not None:
+            raise
+        u = own_unit(unit)
     if allowed is not None and u.quantity not in allowed:
         raise ValueError(f"{variable} cannot be in {unit!r} (a unit of {u.quantity})")
     converted = u.convert(float(value))

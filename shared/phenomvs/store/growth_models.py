@@ -5,7 +5,7 @@
 - :class:`EnvironmentReading`: one value of one variable at one sensor place and time, in the
   canonical unit of :mod:`phenomvs.growth.units` (°C, %, lx ...); the place is ``x``/``y`` metres on
   the floor plan, and ``row``/``column`` (fractional for a sensor between plants) when the
-  project has a layout;
+  project has a layout; ``by_layout`` says which of the two the upload gave (migration ``0006``);
 - :class:`YieldRecord`: a harvest of one plant: fruit count and fruit weight (kg), dated or not;
 - :class:`ManualMeasurement`: a trait measured by hand (SI unit of TRAITS.md), to validate against;
 - :class:`ReferenceValidation`: a capture's plant cloud compared with a reference scan (LiDAR,
@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from datetime import datetime
 
-from sqlalchemy import Float, ForeignKey, Index, Integer, String, UniqueConstraint
+from sqlalchemy import Boolean, Float, ForeignKey, Index, Integer, String, UniqueConstraint
 from sqlalchemy.orm import Mapped, mapped_column
 
 from phenomvs.store.models import Base, utcnow
@@ -59,6 +59,9 @@ class EnvironmentReading(Base):
     y: Mapped[float] = mapped_column(Float)
     row: Mapped[float | None] = mapped_column(Float)  # layout row (1-based, fractional between plants)
     column: Mapped[float | None] = mapped_column(Float)
+    # True: located by row/column (or plant) in the upload, so x/y follow a later layout change
+    # (recomputed when read); False or null (rows before 0006): x/y metres as given, row/column derived.
+    by_layout: Mapped[bool | None] = mapped_column(Boolean)
     measured_at: Mapped[datetime]
     variable: Mapped[str] = mapped_column(String(64))
     value: Mapped[float] = mapped_column(Float)

@@ -87,19 +87,30 @@ def store_readings(db: Session, project_id: int, readings: Readings, layout: Lay
         raise PhenoMVSError("; ".join(clashes) + ": one unit per variable in a project (rename the variable, "
                             "e.g. par for light in µmol m⁻² s⁻¹)")
     upload = new_upload(db, project_id, "readings", name, records, len(readings), readings.summary(), user_id)
-    if layout is not None:
-        rows, columns = row_column(layout, readings.x, readings.y)
-    else:
-        rows = columns = [None] * len(readings)
+    rows, columns, by_layout = placement(readings, layout)
     # A Core insert of plain dicts: an import of a season holds 10⁵–10⁶ readings, too many for ORM objects.
     db.execute(insert(EnvironmentReading), [
         {"project_id": project_id, "upload_id": upload.id, "sensor": str(s)[:120], "x": float(x), "y": float(y),
-         "row": None if r is None else float(r), "column": None if c is None else float(c),
+         "row": None if r is None else float(r), "column": None if c is None else float(c), "by_layout": bool(b),
          "measured_at": to_datetime(t), "variable": str(n), "value": float(v), "unit": readings.units[n]}
-        for t, s, x, y, r, c, n, v in zip(readings.time, readings.sensor, readings.x, readings.y, rows, columns,
-                                          readings.variable, readings.value)])
+        for t, s, x, y, r, c, b, n, v in zip(readings.time, readings.sensor, readings.x, readings.y, rows, columns,
+                                             by_layout, readings.variable, readings.value)])
     db.flush()
     return upload
+
+
+def placement(readings: Readings, layout: Layout | None) -> tuple[list, list, np.ndarray]:
+    """``(rows, columns, by_layout)`` (N,) to store: the upload's own row/column where it located a reading
+    so (``by_layout`` True), else the place of its x/y in ``layout`` (None without one)."""
+    by_layout = readings.by_layout()
+    if layout is None:
+        rows = columns = np.full(len(readings), np.nan)
+    else:
+        rows, columns = row_column(layout, readings.x, readings.y)
+    if by_layout.any():
+        rows, columns = np.where(by_layout, readings.row, rows), np.where(by_layout, readings.column, columns)
+    return ([None if np.isnan(r) else float(r) for r in rows], [None if np.isnan(c) else float(c) for c in columns],
+            by_layout)
 
 
 def readings_statement(project_id: int, variables: Iterable[str] | None = None, start: datetime | None = None,
@@ -123,11 +134,18 @@ def readings_statement(project_id: int, variables: Iterable[str] | None = None, 
 
 
 def load_readings(db: Session, project_id: int, variables: Iterable[str] | None = None,
-                  start: datetime | None = None, end: datetime | None = None) -> Readings:
-    """The project's readings (in the window) as the core's :class:`~phenomvs.growth.Readings`."""
+                  start: datetime | None = None, end: datetime | None = None,
+                  layout: Layout | None = None) -> Readings:
+    """The project's readings (in the window) as the core's :class:`~phenomvs.growth.Readings`.
+
+    With ``layout`` (the project's current one), readings uploaded by row/column have their x/y
+    recomputed from it (:meth:`~phenomvs.growth.Readings.placed`): a layout changed since the
+    upload moves them with the plants; readings given in metres stay where they were given.
+    """
     columns = (EnvironmentReading.measured_at, EnvironmentReading.x, EnvironmentReading.y,
                EnvironmentReading.variable, EnvironmentReading.value, EnvironmentReading.sensor,
-               EnvironmentReading.unit)
+               EnvironmentReading.unit, EnvironmentReading.row, EnvironmentReading.column,
+               EnvironmentReading.by_layout)
     statement = readings_statement(project_id, variables, start, end).with_only_columns(*columns)
     rows = db.execute(statement.order_by(EnvironmentReading.id).limit(MAX_READINGS + 1)).all()
     if len(rows) > MAX_READINGS:
@@ -139,12 +157,25 @@ def load_readings(db: Session, project_id: int, variables: Iterable[str] | None 
     units = {}
     for row in rows:
         units.setdefault(row[3], row[6])
-    return Readings(time=np.array([to_seconds(r[0]) for r in rows], dtype=np.float64),
-                    x=np.array([r[1] for r in rows], dtype=np.float64),
-                    y=np.array([r[2] for r in rows], dtype=np.float64),
-                    variable=np.array([r[3] for r in rows], dtype=object),
-                    value=np.array([r[4] for r in rows], dtype=np.float64),
-                    sensor=np.array([r[5] for r in rows], dtype=object), units=units)
+    nan = float("nan")
+    readings = Readings(time=np.array([to_seconds(r[0]) for r in rows], dtype=np.float64),
+                        x=np.array([r[1] for r in rows], dtype=np.float64),
+                        y=np.array([r[2] for r in rows], dtype=np.float64),
+                        variable=np.array([r[3] for r in rows], dtype=object),
+                        value=np.array([r[4] for r in rows], dtype=np.float64),
+                        sensor=np.array([r[5] for r in rows], dtype=object), units=units,
+                        row=np.array([r[7] if r[9] and r[7] is not None else nan for r in rows], dtype=np.float64),
+                        column=np.array([r[8] if r[9] and r[8] is not None else nan for r in rows],
+                                        dtype=np.float64))
+    return readings if layout is None else readings.placed(layout)
+
+
+def current_xy(reading: EnvironmentReading, layout: Layout | None) -> tuple[float, float]:
+    """``(x, y)`` metres of a stored reading in the current ``layout`` (see :func:`load_readings`)."""
+    if layout is None or not reading.by_layout or reading.row is None or reading.column is None:
+        return reading.x, reading.y
+    p = layout.position_rc(reading.row, reading.column)
+    return float(p[0]), float(p[1])
 
 
 # ----------------------------------------------------------------------------- plants by code

@@ -8,7 +8,7 @@ are validated whole: one bad record and nothing is stored, the 422 lists every b
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Request, Response
@@ -19,7 +19,7 @@ from sqlalchemy import delete, select
 
 from phenomvs.errors import PhenoMVSError
 from phenomvs.growth.layout import Layout, parse_code, plant_code
-from phenomvs.growth.tables import UploadError, load_records
+from phenomvs.growth.tables import UploadError, check_moment, load_records
 from phenomvs.report import to_jsonable
 from phenomvs.store import growth_store
 from phenomvs.store.growth_models import EnvironmentReading, GrowthUpload
@@ -69,7 +69,7 @@ class LayoutModel(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     name: str = Field("", max_length=200)
-    rows: int = Field(ge=1, le=10_000)
+    rows: int = Field(ge=1, le=10_000, description="rows x columns at most 100000 plant positions")
     columns: int = Field(ge=1, le=10_000)
     row_spacing: float = Field(gt=0, description="metres between two rows")
     plant_spacing: float = Field(gt=0, description="metres between two plants of a row")
@@ -96,10 +96,12 @@ class ReadingOut(BaseModel):
     id: int
     upload_id: int
     sensor: str
-    x: float = Field(description="metres on the floor plan")
+    x: float = Field(description="metres on the floor plan (in the current layout)")
     y: float
     row: float | None = Field(None, description="layout row (fractional between plants)")
     column: float | None
+    by_layout: bool | None = Field(None, description="true: the upload located it by row/column (or plant), so x/y "
+                                                     "are those of that place in the current layout")
     measured_at: Utc
     variable: str
     value: float = Field(description="in the canonical unit (°C, %, lx ...)")
@@ -120,6 +122,8 @@ class MapOut(BaseModel):
     method: str
     options: dict[str, Any]
     window: dict[str, Any] = Field(description="start, end (ISO UTC) and the statistic of each sensor's readings")
+    resolution: float = Field(description="the grid step used, metres: the one asked, coarsened so that the "
+                                          "longer side has at most 250 cells")
     x: list[float] = Field(description="grid column centres, metres")
     y: list[float] = Field(description="grid row centres, metres")
     grid: list[list[float]] = Field(description="grid[i][j] is the value at (x[j], y[i])")
@@ -210,9 +214,20 @@ def record_count(data: bytes, name: str) -> int:
 
 
 def window(from_: datetime | None, to: datetime | None) -> tuple[datetime | None, datetime | None]:
-    if from_ is not None and to is not None and from_ > to:
+    """The window's ends in UTC; a time outside the years uploads may hold is a 422, not an overflow."""
+    ends = []
+    for name, moment in (("from", from_), ("to", to)):
+        if moment is None:
+            ends.append(None)
+            continue
+        aware = moment if moment.tzinfo is not None else moment.replace(tzinfo=UTC)
+        try:
+            ends.append(growth_store.to_datetime(check_moment(aware)))
+        except ValueError as exc:
+            raise PhenoMVSError(f"{name}: {exc}") from None
+    if ends[0] is not None and ends[1] is not None and ends[0] > ends[1]:
         raise PhenoMVSError("'from' is later than 'to'")
-    return from_, to
+    return ends[0], ends[1]
 
 
 def png_response(data: bytes, filename: str) -> Response:
@@ -223,7 +238,7 @@ def environment_maps(db, project, layout: Layout, variables: list[str] | None, f
     """The readings of the window and a map per variable (every variable of the readings by default)."""
     from phenomvs.growth.maps import environment_map
 
-    readings = growth_store.load_readings(db, project.id, variables, *window(from_, to))
+    readings = growth_store.load_readings(db, project.id, variables, *window(from_, to), layout=layout)
     missing = [v for v in variables or [] if v not in readings.units]
     if missing:
         raise PhenoMVSError(f"no readings of {', '.join(missing)}; the project has "
@@ -316,7 +331,15 @@ def list_readings(access: Viewer, db: DB, page: Paging,
     statement = growth_store.readings_statement(access.project.id, [variable] if variable else None,
                                                 *window(from_, to), sensor=sensor, upload_id=upload_id)
     rows, cursor = paginate(db, statement, EnvironmentReading.id, page)
-    return Page(items=[ReadingOut.model_validate(r) for r in rows], next_cursor=cursor)
+    layout = growth_store.project_layout(access.project)
+    return Page(items=[_reading_out(r, layout) for r in rows], next_cursor=cursor)
+
+
+def _reading_out(reading: EnvironmentReading, layout: Layout | None) -> ReadingOut:
+    """A stored reading with the x/y it has in the current layout (a reading located by row/column moves
+    with the plants when the layout changes; the maps use the same places)."""
+    x, y = growth_store.current_xy(reading, layout)
+    return ReadingOut.model_validate(reading).model_copy(update={"x": x, "y": y})
 
 
 @router.get("/environment/uploads", summary="List the imports of sensor readings", response_model=Page[GrowthUploadOut])
@@ -409,7 +432,7 @@ def get_environment_selection(access: Viewer, db: DB,
     from phenomvs.growth.selection import coverage, select_plants
 
     layout = growth_store.require_layout(access.project)
-    names = [v.strip() for v in variables.split(",") if v.strip()] if variables else None
+    names = _variables(variables)
     readings, maps = environment_maps(db, access.project, layout, names, from_, to,
                                       map_options(method, "mean", None, 2.0, None, "exponential"))
     names = [m.variable for m in maps]
@@ -426,6 +449,17 @@ def get_environment_selection(access: Viewer, db: DB,
            "method": method, "choices": [{**c.as_dict(), "plant_id": ids.get(c.code)} for c in choices],
            "coverage": coverage(environment, chosen, names)}
     return JSONResponse(to_jsonable(out, digits=12))
+
+
+def _variables(text: str | None) -> list[str] | None:
+    """Variable names of a comma-separated query, each once in the order given (``light,light`` would count
+    light twice in every distance); None when none is asked for (every variable of the readings)."""
+    if text is None:
+        return None
+    names = list(dict.fromkeys(v.strip() for v in text.split(",") if v.strip()))
+    if not names:
+        raise PhenoMVSError(f"variables names no variable: {text!r} (e.g. light,temperature)")
+    return names
 
 
 def _codes(text: str | None, layout: Layout) -> list[str]:

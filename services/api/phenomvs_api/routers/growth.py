@@ -22,6 +22,7 @@ from phenomvs.store.growth_models import YieldRecord
 from phenomvs.store.models import Plant
 from phenomvs_api.deps import DB, Member, Paging, Viewer, paginate
 from phenomvs_api.errors import responses
+from phenomvs_api.growth_schemas import CompareOut
 from phenomvs_api.routers.environment import (
     PNG,
     FormatParam,
@@ -100,7 +101,7 @@ def plant_growth(plant_id: int, access: Viewer, db: DB, trait: TraitParam = "pla
     return JSONResponse(to_jsonable(out, digits=12))
 
 
-@router.get("/growth/compare", response_model=dict[str, Any], responses=PNG,
+@router.get("/growth/compare", response_model=CompareOut, responses=PNG,
             summary="Growth (and yield) of plants split by an environmental variable: groups, mean curves, "
                     "difference, test statistic, correlations",
             description="Plants with observations of `trait` are split by the value of `variable` at their place "
@@ -108,7 +109,9 @@ def plant_growth(plant_id: int, access: Viewer, db: DB, trait: TraitParam = "pla
                         "below `threshold`. Answers the groups, each group's mean curve on the capture days and "
                         "the difference with a test per day, Welch's t (or Mann–Whitney U) on the final value and "
                         "on the mean rate, Pearson and Spearman correlations of both with every variable, and the "
-                        "same for the yields when the project has yield records.")
+                        "same for the yields when the project has yield records. Observed plants whose code is "
+                        "not a row-column place of the layout (a control plant) are left out and listed in "
+                        "`skipped`; `plants` narrows the comparison to some plants.")
 def growth_compare(access: Viewer, db: DB,
                    variable: Annotated[str, Query(max_length=64, description="the variable that splits the plants")],
                    trait: TraitParam = "plant_height",
@@ -117,9 +120,11 @@ def growth_compare(access: Viewer, db: DB,
                    threshold: Annotated[float | None, Query(description="with split=threshold: high = at or above, "
                                                             "in the variable's unit")] = None,
                    test: Annotated[Literal["welch", "mannwhitney"], Query()] = "welch",
+                   plants: Annotated[str | None, Query(max_length=10_000, description="comma-separated plant codes "
+                                                       "to compare (default every observed plant)")] = None,
                    from_: FromParam = None, to: ToParam = None, method: MethodParam = "idw",
                    format: FormatParam = "json"):
-    from phenomvs.growth.compare import compare
+    from phenomvs.growth.compare import compare, placed_plants
     from phenomvs.growth.curves import fit_cohort
     from phenomvs.growth.figures import growth_png
     from phenomvs.growth.maps import plant_environment
@@ -130,18 +135,18 @@ def growth_compare(access: Viewer, db: DB,
     obs = growth_store.project_observations(db, access.project.id, traits=[_trait(trait)])
     if obs is None:
         raise PhenoMVSError(f"no observations of {trait} in project {access.project.id} yet")
-    codes = set(layout.codes())
-    outside = [p for p in obs.plants() if p not in codes]
-    if outside:
-        raise PhenoMVSError(f"plant(s) {', '.join(outside[:5])} are not row-column codes of the layout "
-                            f"({layout.rows} x {layout.columns})")
+    obs, skipped = placed_plants(obs, layout.codes(), plants.split(",") if plants is not None else None)
     readings, maps = environment_maps(db, access.project, layout, None, from_, to,
                                       map_options(method, "mean", None, 2.0, None, "exponential"))
     if variable not in readings.units:
         raise PhenoMVSError(f"no readings of {variable}; the readings have {', '.join(readings.variables())}")
+    yields = growth_store.project_yields(db, access.project.id)
+    if yields is not None and plants is not None:  # the yields of the plants asked for, like their growth
+        yields = yields.subset(plants=obs.plants())
     result = compare(obs, plant_environment(maps), variable, trait, split=threshold if split == "threshold"
-                     else "median", test=test, yields=growth_store.project_yields(db, access.project.id))
+                     else "median", test=test, yields=yields)
     result["units"] = {**readings.units, trait: OBSERVABLE[trait]}
+    result["skipped"] = skipped
     if format == "png":
         return png_response(growth_png(obs, trait, fit_cohort(obs, trait), comparison=result),
                             f"compare-{trait}-{variable}.png")

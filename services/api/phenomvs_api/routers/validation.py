@@ -29,6 +29,7 @@ from phenomvs.store.times import as_utc
 from phenomvs_api import intake, streaming
 from phenomvs_api.deps import DB, Member, Viewer, settings, storage
 from phenomvs_api.errors import responses
+from phenomvs_api.growth_schemas import ManualReportOut
 from phenomvs_api.idempotency import created, idempotency, request_digest
 from phenomvs_api.routers.captures import artifact_out
 from phenomvs_api.routers.environment import (
@@ -97,7 +98,7 @@ def delete_manual_upload(upload_id: int, access: Member, db: DB):
     return Response(status_code=204)
 
 
-@router.get("/validation/manual/report", response_model=dict[str, Any], responses=PNG,
+@router.get("/validation/manual/report", response_model=ManualReportOut, responses=PNG,
             summary="Computed traits against manual measurements: R², MAPE, MAE, RMSE, Bland–Altman per trait",
             description="Each manual value pairs with the computed value of its plant and trait nearest in time, "
                         "within `tolerance_days` calendar days. `format=png`: computed against measured per trait "
