@@ -3,17 +3,24 @@
 A row is one value: plant, trait, element (index in a list trait, 0 for a scalar), capture time,
 value and unit, with the capture and job that produced it. A series groups the rows of one
 (plant, trait, element) in time order.
+
+:func:`series_json` is what the API serves. On PostgreSQL the database builds the JSON document
+itself: a dashboard's query of one trait over a project of 1,000 plants × 20 dates is 20,000 values,
+and turning them into Python rows, grouping and encoding them costs three times the query. SQLite
+goes the Python way (:func:`observation_rows`, :func:`group_series`); both give the same document.
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import json
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from datetime import datetime
 
-from sqlalchemy import select
+from sqlalchemy import ColumnElement, Text, case, cast, func, select
+from sqlalchemy.dialects.postgresql import aggregate_order_by, array_agg
 from sqlalchemy.orm import Session
 
 from phenomvs.errors import PhenoMVSError
@@ -34,28 +41,39 @@ class SeriesQuery:
     end: datetime | None = None  # inclusive
 
 
-def observation_rows(session: Session, query: SeriesQuery, max_rows: int = MAX_ROWS) -> list[dict]:
-    """The observations matching ``query``, ordered by plant, trait, element and time."""
+def _conditions(query: SeriesQuery) -> list[ColumnElement[bool]]:
+    """The WHERE clauses of ``query`` on the observations table."""
     if query.start and query.end and as_utc(query.start) > as_utc(query.end):
         raise PhenoMVSError("'from' is later than 'to'")
     o = Observation.__table__.c
+    conditions = [o.project_id == query.project_id]
+    if query.plant_ids is not None:
+        conditions.append(o.plant_id.in_(query.plant_ids))
+    if query.traits is not None:
+        conditions.append(o.trait.in_(query.traits))
+    if query.start is not None:
+        conditions.append(o.captured_at >= as_utc(query.start))
+    if query.end is not None:
+        conditions.append(o.captured_at <= as_utc(query.end))
+    return conditions
+
+
+def _too_many(max_rows: int) -> PhenoMVSError:
+    return PhenoMVSError(f"more than {max_rows} values match; narrow the query by trait, plant or time")
+
+
+def observation_rows(session: Session, query: SeriesQuery, max_rows: int = MAX_ROWS) -> list[dict]:
+    """The observations matching ``query``, ordered by plant, trait, element and time."""
+    o = Observation.__table__.c
     # Plain columns, not ORM objects: a season of a project is 10^5 values, and objects cost 10× more.
     statement = (select(o.plant_id, Plant.code, o.trait, o.element, o.captured_at, o.value, o.unit, o.capture_id,
-                        o.job_id).join(Plant, Plant.id == o.plant_id).where(o.project_id == query.project_id))
-    if query.plant_ids is not None:
-        statement = statement.where(o.plant_id.in_(query.plant_ids))
-    if query.traits is not None:
-        statement = statement.where(o.trait.in_(query.traits))
-    if query.start is not None:
-        statement = statement.where(o.captured_at >= as_utc(query.start))
-    if query.end is not None:
-        statement = statement.where(o.captured_at <= as_utc(query.end))
-    statement = statement.order_by(o.plant_id, o.trait, o.element, o.captured_at, o.id).limit(max_rows + 1)
+                        o.job_id).join(Plant, Plant.id == o.plant_id).where(*_conditions(query))
+                 .order_by(o.plant_id, o.trait, o.element, o.captured_at, o.id).limit(max_rows + 1))
     rows = [dict(zip(CSV_COLUMNS, row)) for row in session.execute(statement)]
     for row in rows:
         row["captured_at"] = as_utc(row["captured_at"])
     if len(rows) > max_rows:
-        raise PhenoMVSError(f"more than {max_rows} values match; narrow the query by trait, plant or time")
+        raise _too_many(max_rows)
     return rows
 
 
@@ -87,3 +105,52 @@ def csv_lines(rows: Iterable[dict]) -> Iterator[str]:
             buffer.seek(0)
             buffer.truncate()
     yield buffer.getvalue()
+
+
+def iso_utc(moment: datetime) -> str:
+    """``moment`` in ISO 8601 UTC with a ``Z``: ``2026-03-01T09:00:00Z`` (microseconds only when not zero)."""
+    return as_utc(moment).isoformat().replace("+00:00", "Z")
+
+
+def series_json(session: Session, query: SeriesQuery, max_rows: int = MAX_ROWS) -> bytes:
+    """The series matching ``query`` as one JSON document: ``{"project_id": …, "series": [{plant_id,
+    plant_code, trait, element, unit, points: [{captured_at, value, capture_id, job_id}, …]}, …]}``.
+
+    Series in the order of :func:`observation_rows`, points in time order; the same document on every
+    database (built by PostgreSQL where it runs). More than ``max_rows`` values raise PhenoMVSError.
+    """
+    if session.get_bind().dialect.name == "postgresql":
+        series = _postgres_series(session, query, max_rows)
+    else:
+        grouped = group_series(observation_rows(session, query, max_rows))
+        for item in grouped:
+            for point in item["points"]:
+                point["captured_at"] = iso_utc(point["captured_at"])
+        series = [json.dumps(item, separators=(",", ":")) for item in grouped]
+    return f'{{"project_id":{int(query.project_id)},"series":[{",".join(series)}]}}'.encode()
+
+
+def _postgres_series(session: Session, query: SeriesQuery, max_rows: int) -> list[str]:
+    """Each series as a JSON text, built by PostgreSQL (see the module's docstring)."""
+    o = Observation.__table__.c
+    utc = func.timezone("UTC", o.captured_at)
+    microseconds = func.to_char(utc, "US")
+    # As iso_utc: microseconds only when there are some, all six digits then.
+    captured_at = func.to_char(utc, 'YYYY-MM-DD"T"HH24:MI:SS') + case(
+        (microseconds == "000000", "Z"), else_="." + microseconds + "Z")
+    in_time = (o.captured_at, o.id)
+    point = func.json_build_object("captured_at", captured_at, "value", o.value,
+                                   "capture_id", o.capture_id, "job_id", o.job_id)
+    document = func.json_build_object(
+        "plant_id", o.plant_id, "plant_code", Plant.code, "trait", o.trait, "element", o.element,
+        "unit", array_agg(aggregate_order_by(o.unit, *in_time))[1],  # the first point's, as group_series
+        "points", func.json_agg(aggregate_order_by(point, *in_time)))
+    statement = (select(cast(document, Text), func.count()).select_from(Observation.__table__)
+                 .join(Plant, Plant.id == o.plant_id).where(*_conditions(query))
+                 .group_by(o.plant_id, Plant.code, o.trait, o.element)
+                 .order_by(o.plant_id, o.trait, o.element))
+    rows = session.execute(statement).all()
+    # Counted in the same pass, not before it: a second scan would cost more than the rare refusal.
+    if sum(count for _, count in rows) > max_rows:
+        raise _too_many(max_rows)
+    return [text for text, _ in rows]

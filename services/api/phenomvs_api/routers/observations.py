@@ -13,7 +13,7 @@ from sqlalchemy import select
 from phenomvs.errors import PhenoMVSError
 from phenomvs.store.access import NotFound, get_in_project
 from phenomvs.store.models import Artifact, Job, Observation, Plant
-from phenomvs.store.series import SeriesQuery, csv_lines, group_series, observation_rows
+from phenomvs.store.series import SeriesQuery, csv_lines, observation_rows, series_json
 from phenomvs.traits.result import TRAIT_KEYS
 from phenomvs_api.deps import DB, Viewer, storage
 from phenomvs_api.errors import responses
@@ -65,18 +65,12 @@ def _wants_csv(request: Request, fmt: str | None) -> bool:
 
 
 def _answer(request: Request, db, query: SeriesQuery, fmt: str | None, filename: str):
-    rows = observation_rows(db, query)
     if _wants_csv(request, fmt):
-        return StreamingResponse(csv_lines(rows), media_type="text/csv; charset=utf-8",
+        return StreamingResponse(csv_lines(observation_rows(db, query)), media_type="text/csv; charset=utf-8",
                                  headers={"Content-Disposition": f'attachment; filename="{filename}.csv"'})
-    # Built by hand and sent as is: the response model documents it, but validating 10^5 points
-    # through pydantic would cost seconds.
-    series = group_series(rows)
-    for item in series:
-        for point in item["points"]:
-            point["captured_at"] = point["captured_at"].isoformat().replace("+00:00", "Z")
-    return Response(json.dumps({"project_id": query.project_id, "series": series}, separators=(",", ":")),
-                    media_type="application/json")
+    # Sent as built: the response model documents it, but validating 10^5 points through pydantic would
+    # cost seconds.
+    return Response(series_json(db, query), media_type="application/json")
 
 
 @router.get("/projects/{project_id}/plants/{plant_id}/series", summary="Trait time series of one plant",
