@@ -25,7 +25,7 @@ from sqlalchemy.orm import Session
 
 from phenomvs.errors import PhenoMVSError
 from phenomvs.store.models import Observation, Plant
-from phenomvs.store.times import as_utc
+from phenomvs.store.times import as_utc, iso_utc
 
 CSV_COLUMNS = ("plant_id", "plant_code", "trait", "element", "captured_at", "value", "unit", "capture_id", "job_id")
 #: More rows than this in one answer: the caller must narrow the query (by trait, plant or time).
@@ -93,23 +93,19 @@ def group_series(rows: Iterable[dict]) -> list[dict]:
 
 
 def csv_lines(rows: Iterable[dict]) -> Iterator[str]:
-    """The rows as CSV text (header first), in chunks; times in ISO 8601 UTC, values with full precision."""
+    """The rows as CSV text (header first), in chunks; times as in the JSON (:func:`iso_utc`), values with full
+    precision."""
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(CSV_COLUMNS)
     for n, row in enumerate(rows, 1):
-        writer.writerow([row["captured_at"].isoformat() if c == "captured_at" else
+        writer.writerow([iso_utc(row["captured_at"]) if c == "captured_at" else
                          ("" if row[c] is None else repr(row[c]) if c == "value" else row[c]) for c in CSV_COLUMNS])
         if n % 2000 == 0:
             yield buffer.getvalue()
             buffer.seek(0)
             buffer.truncate()
     yield buffer.getvalue()
-
-
-def iso_utc(moment: datetime) -> str:
-    """``moment`` in ISO 8601 UTC with a ``Z``: ``2026-03-01T09:00:00Z`` (microseconds only when not zero)."""
-    return as_utc(moment).isoformat().replace("+00:00", "Z")
 
 
 def series_json(session: Session, query: SeriesQuery, max_rows: int = MAX_ROWS) -> bytes:

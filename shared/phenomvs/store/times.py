@@ -12,3 +12,9 @@ def as_utc(value: datetime | None) -> datetime | None:
     if value.tzinfo is None:
         return value.replace(tzinfo=timezone.utc)
     return value.astimezone(timezone.utc)
+
+
+def iso_utc(moment: datetime) -> str:
+    """``moment`` in ISO 8601 UTC with a ``Z``, as the API writes times: ``2026-03-01T09:00:00Z`` (with
+    microseconds, all six digits, only when there are some)."""
+    return as_utc(moment).isoformat().replace("+00:00", "Z")

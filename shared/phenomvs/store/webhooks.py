@@ -36,7 +36,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from phenomvs.errors import PhenoMVSError
 from phenomvs.store.models import Capture, Job, JobState
-from phenomvs.store.times import as_utc
+from phenomvs.store.times import as_utc, iso_utc
 from phenomvs.store.webhook_models import Webhook, WebhookDelivery
 
 MAX_ATTEMPTS = 8
@@ -53,7 +53,7 @@ def utcnow() -> datetime:
 
 
 def _iso(moment: datetime | None) -> str | None:
-    return None if moment is None else as_utc(moment).isoformat().replace("+00:00", "Z")
+    return None if moment is None else iso_utc(moment)
 
 
 class TargetRefused(PhenoMVSError):

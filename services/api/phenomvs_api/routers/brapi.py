@@ -24,7 +24,7 @@ from sqlalchemy import false, func, select
 from sqlalchemy.orm import Session
 
 from phenomvs.store.models import Membership, Observation, Plant, Project, User
-from phenomvs.store.times import as_utc
+from phenomvs.store.times import as_utc, iso_utc
 from phenomvs_api.brapi_variables import BY_KEY, VARIABLES, brapi_variable, value_text
 from phenomvs_api.deps import DB, CurrentCaller
 from phenomvs_api.errors import ApiError, responses
@@ -73,10 +73,6 @@ def _int_ids(text: str | None) -> list[int] | None:
     if text is None:
         return None
     return [int(part) for part in text.split(",") if part.strip().isdigit()]
-
-
-def _time(value: datetime) -> str:
-    return as_utc(value).isoformat().replace("+00:00", "Z")
 
 
 def _project_names(db: Session, ids: list[int]) -> dict[int, str]:
@@ -194,7 +190,7 @@ def _observation(row, project_names: dict[int, str]) -> dict:
     year = as_utc(row.captured_at).year
     return {"observationDbId": str(row.id), "observationUnitDbId": str(row.plant_id),
             "observationUnitName": row.code, "observationVariableDbId": row.trait,
-            "observationVariableName": row.trait, "observationTimeStamp": _time(row.captured_at),
+            "observationVariableName": row.trait, "observationTimeStamp": iso_utc(row.captured_at),
             "value": value_text(row.value, row.unit), "germplasmDbId": None, "germplasmName": row.cultivar,
             "studyDbId": str(row.project_id), "collector": "PhenoMVS", "uploadedBy": None,
             "season": {"seasonDbId": str(year), "seasonName": str(year), "year": year},
@@ -268,7 +264,7 @@ def observations_table(request: Request, who: CurrentCaller, db: DB, studyDbId: 
         head = [str(plant.id), plant.code, str(plant.project_id), names.get(plant.project_id, ""),
                 plant.cultivar or "", "" if plant.column is None else str(plant.column),
                 "" if plant.row is None else str(plant.row), str(as_utc(first.captured_at).year),
-                _time(first.captured_at)]
+                iso_utc(first.captured_at)]
         data.append(head + [";".join(cell) for cell in row["cells"]])
     if media != "application/json":
         buffer = io.StringIO()

@@ -33,7 +33,7 @@ from sqlalchemy import or_, select
 
 from phenomvs.store.access import get_in_project, project_access
 from phenomvs.store.models import Job, JobState, Role
-from phenomvs.store.times import as_utc
+from phenomvs.store.times import iso_utc
 from phenomvs_api.deps import caller
 from phenomvs_api.errors import responses
 
@@ -51,7 +51,7 @@ _ENDED_STATES = {state.value for state in _ENDED}
 def _snapshot(job: Job) -> dict:
     return {"job_id": job.id, "project_id": job.project_id, "state": job.state.value, "stage": job.current_stage,
             "progress": job.progress, "stage_progress": job.stage_progress or {}, "error": job.error,
-            "time": as_utc(job.updated_at).isoformat().replace("+00:00", "Z")}
+            "time": iso_utc(job.updated_at)}
 
 
 def changes(before: dict | None, now: dict) -> list[str]:
