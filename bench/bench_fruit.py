@@ -33,6 +33,8 @@ TRAITS = ("transverse_diameter", "vertical_diameter", "fruit_shape_index", "frui
 PAPER = {"transverse_diameter": (0.93, 2.69), "vertical_diameter": (0.72, 14.19)}
 BARS = {"transverse_diameter": 2.0, "vertical_diameter": 3.0, "fruit_volume": 5.0}
 SUCCESS_DISTANCE = 0.0005
+#: The issue's bar: registration succeeds on at least this share of the pairs, %.
+REGISTRATION_BAR = 95.0
 
 
 def run(fruits: int, seed: int) -> dict:
@@ -87,9 +89,12 @@ def distance_to_mesh(mesh, transform: np.ndarray, points: np.ndarray) -> np.ndar
 
 def summarise(report: dict) -> str:
     rows = report["rows"]
+    succeeded = sum(r["success"] for r in rows)
+    rate = 100.0 * succeeded / max(len(rows), 1)
+    verdict = "met" if rate >= REGISTRATION_BAR else "NOT met"
     lines = [f"Twin fruits: {report['fruits']} (seed {report['seed']}), two captures each; registration succeeded "
-             f"on {sum(r['success'] for r in rows)}/{len(rows)} pairs "
-             f"(median distance of B's points to the true body < {1000 * SUCCESS_DISTANCE:.1f} mm).", "",
+             f"on {succeeded}/{len(rows)} pairs, {rate:.1f} % (bar ≥ {REGISTRATION_BAR:g} %: {verdict}; a success: "
+             f"median distance of B's points to the true body < {1000 * SUCCESS_DISTANCE:.1f} mm).", "",
              "| trait | paper R² | paper MAPE % | two captures R² | MAPE % | A only (symmetry) R² | MAPE % | bar |",
              "|---|---|---|---|---|---|---|---|"]
     for trait in TRAITS:
@@ -115,6 +120,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=2022)
     args = parser.parse_args()
     report = run(args.fruits, args.seed)
+    report["registration_rate"] = 100.0 * sum(r["success"] for r in report["rows"]) / max(len(report["rows"]), 1)
+    report["registration_bar"] = REGISTRATION_BAR
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "fruit.json").write_text(json.dumps(report, indent=1) + "\n")
     print()

@@ -28,6 +28,10 @@ from phenomvs.cloud.register import (
 )
 from phenomvs.fruit.shape import feret_diameters, fit_sphere
 
+#: ``Registration.method`` of the candidates: the grid of protocol poses, the general feature match.
+POSE_GRID_METHOD = "fruit-poses"
+FEATURE_METHOD = "fpfh-ransac"
+
 
 def fruit_voxel(fixed: np.ndarray, moving: np.ndarray, fraction: float = 1.0 / 25.0) -> float:
     """Registration voxel (m) for two fruit clouds: ``fraction`` of the fruit's width (ICP then runs
@@ -44,14 +48,16 @@ def register_captures(moving: np.ndarray, fixed: np.ndarray, *, pairs: np.ndarra
 
     ``pairs`` (K, 2, 3): manual correspondences B -> A in those frames. ``spins``: grid steps of
     the rotation about A's vertical (nearly a symmetry of a fruit: few), ``turns``: of the turn
-    about B's table normal (which side of B comes up). ``keep``: candidates refined in full. Raises :class:`RegistrationError`
+    about B's table normal (which side of B comes up); 0 leaves the grid out, and the feature
+    match alone is refined. ``keep``: candidates refined in full. Raises :class:`RegistrationError`
     (with the advice to give pairs) when no candidate reaches ``min_fitness``.
     """
     voxel = fruit_voxel(fixed, moving)
     if pairs is not None:
         return register_clouds(moving, fixed, voxel=voxel, pairs=pairs, min_fitness=min_fitness,
                                max_rmse_ratio=max_rmse_ratio, seed=seed)
-    candidates: list[tuple[float, np.ndarray]] = []
+    # Each candidate: (screening score, initial transform, the method that proposed it).
+    candidates: list[tuple[float, np.ndarray, str]] = []
     screen = fruit_voxel(fixed, moving, 1.0 / 15.0)  # candidates are screened on coarser clouds
     coarse_m = np.asarray(_down(moving, screen).points)
     coarse_f = _down(fixed, screen)
@@ -66,33 +72,34 @@ def register_captures(moving: np.ndarray, fixed: np.ndarray, *, pairs: np.ndarra
     centre_m, _ = fit_sphere(moving)
     centre_f, _ = fit_sphere(fixed)
     to_horizontal = Rotation.from_euler("x", 90, degrees=True).as_matrix()
-    for alpha in np.arange(spins) * (2 * np.pi / spins):
+    for alpha in np.arange(spins) * (2 * np.pi / max(spins, 1)):
         spin = Rotation.from_euler("z", alpha).as_matrix()
-        for gamma in np.arange(turns) * (2 * np.pi / turns):
+        for gamma in np.arange(turns) * (2 * np.pi / max(turns, 1)):
             rotation = spin @ to_horizontal @ Rotation.from_euler("z", gamma).as_matrix()
             init = np.eye(4)
             init[:3, :3] = rotation
             init[:3, 3] = centre_f - rotation @ centre_m
             transform = point_to_plane_icp(coarse_m, tree, normals, init, 3.0 * screen, iterations=10)
             moved = coarse_m @ transform[:3, :3].T + transform[:3, 3]
-            candidates.append((overlap_score(moved, full_tree, fine)[3], transform))
+            candidates.append((overlap_score(moved, full_tree, fine)[3], transform, POSE_GRID_METHOD))
     try:
         general = register_clouds(moving, fixed, voxel=screen, min_fitness=0.0, max_rmse_ratio=np.inf, tries=1,
                                   ransac_iterations=20_000, seed=seed)
-        candidates.append((np.inf, general.transform))  # always refined
+        candidates.append((np.inf, general.transform, FEATURE_METHOD))  # always refined
     except RegistrationError:
         pass
     candidates.sort(key=lambda c: -c[0])
     best: Registration | None = None
     best_score = -np.inf
-    for _, init in candidates[: keep + 1]:
+    best_method = POSE_GRID_METHOD
+    for _, init, method in candidates[: keep + 1]:
         refined = register_clouds(moving, fixed, voxel=voxel, init=init, min_fitness=0.0, max_rmse_ratio=np.inf,
                                   seed=seed)
         score = mutual_score(refined.apply(moving), fixed, full_tree, fine)
         if score > best_score:
-            best, best_score = refined, score
+            best, best_score, best_method = refined, score, method
     assert best is not None
-    best.method = "fruit-poses+icp"
+    best.method = f"{best_method}+icp"  # the candidate that won, refined by ICP
     if best.fitness < min_fitness or best.inlier_rmse > max_rmse_ratio * best.threshold:
         raise RegistrationError(
             f"the two captures could not be registered (fitness {best.fitness:.2f}, inlier RMSE "

@@ -39,8 +39,19 @@ from phenomvs.fruit.shape import (
 )
 from phenomvs.fruit.table import TablePlane, find_table
 
-#: ``origin`` codes of the points of a :class:`FruitMeasurement`.
+#: ``origin`` codes of the points of a :class:`FruitMeasurement` (A: the pedicle-up capture, B: the
+#: pedicle-front one, as measured: after captures given in the wrong order are swapped).
 FROM_A, FROM_B, FROM_COMPLETION = 0, 1, 2
+#: Elongation (largest over smallest width of the outline seen from above) that a pedicle-up fruit
+#: stays under: its cross-section is round (ovality, lobes and a tilt of a few degrees give at
+#: most 1.10 on twin fruits); lying on its side, a fruit shows its length and width.
+MAX_UPRIGHT_ELONGATION = 1.12
+#: Without a pedicle to tell, the captures are swapped only when the first is this much more
+#: elongated than the second.
+ELONGATION_MARGIN = 0.08
+#: When the order cannot be told, a warning says so if the two captures' heights differ by more
+#: than this share (the vertical diameter's bar is 3 %).
+ORDER_MATTERS = 0.03
 
 
 @dataclass(frozen=True)
@@ -67,13 +78,51 @@ class PreparedCapture:
     dropped_outliers: int
 
 
+@dataclass(frozen=True)
+class Posture:
+    """How a capture's fruit lies (points in its table frame): ``pedicle_on_top`` when a thin
+    column stands on top of it, ``elongation`` the largest over the smallest width (>= 1) of its
+    outline seen from above."""
+
+    pedicle_on_top: bool
+    elongation: float
+
+
+def fruit_posture(points: np.ndarray) -> Posture:
+    """The :class:`Posture` of a fruit's points (M, 3), m, in its capture's table frame (``z`` up)."""
+    widest, narrowest, _ = feret_diameters(points[:, :2])
+    return Posture(pedicle_on_top=find_pedicle(points, widest) is not None,
+                   elongation=float(widest / max(narrowest, 1e-9)))
+
+
+def capture_order(first: Posture, second: Posture) -> str:
+    """Which of two captures is the pedicle-up one: "as given" (the first), "swapped" (the
+    second), or "unknown".
+
+    A pedicle on top is the protocol's own mark of capture A: when only one capture has it, that
+    one is A. Without pedicles, a fruit lying on its side shows an elongated outline where the
+    pedicle-up capture shows a round one; a round fruit (shape index near 1) cannot be told apart
+    this way, and its two poses then give nearly the same diameters.
+    """
+    if first.pedicle_on_top != second.pedicle_on_top:
+        return "as given" if first.pedicle_on_top else "swapped"
+    if first.pedicle_on_top:  # both: a column on top of each; nothing to tell them apart
+        return "unknown"
+    if first.elongation >= MAX_UPRIGHT_ELONGATION and first.elongation >= second.elongation + ELONGATION_MARGIN:
+        return "swapped"
+    if second.elongation >= MAX_UPRIGHT_ELONGATION and second.elongation >= first.elongation + ELONGATION_MARGIN:
+        return "as given"
+    return "unknown"
+
+
 @dataclass
 class FruitMeasurement:
     """The result object and what it was measured on, in the fruit frame.
 
     ``points`` (M, 3): the fruit (denoised) with the completion; ``origin`` (M,): 0 capture A,
     1 capture B, 2 completion; ``colors`` (M, 3) or None; ``mesh``: the closed mesh; ``to_fruit``:
-    (4, 4) from capture A's frame (``to_fruit_b`` from B's) into the fruit frame.
+    (4, 4) from the frame of the first cloud given (``to_fruit_b``: of the second) into the fruit
+    frame, whichever of them was measured as the pedicle-up capture.
     """
 
     result: dict
@@ -118,20 +167,48 @@ def measure_fruit(cloud_a: PointCloud | np.ndarray, cloud_b: PointCloud | np.nda
 
     ``pairs``: three or more manual correspondences B -> A in the captures' own frames ((K, 2, 3)
     or (K, 6), metres), replacing the automatic registration. Bad input (empty, not metric, no
-    table, two fruits, captures that do not register) raises :class:`PhenoMVSError`.
+    table, two fruits, captures that do not register) raises :class:`PhenoMVSError`. Captures
+    given in the wrong order (B first) are swapped, with a warning and ``capture_order``
+    "swapped" in the result; a single capture that looks pedicle-front gets a warning.
     """
     a = prepare_capture(cloud_a, names[0], options.seed)
     warnings: list[str] = []
     registration = None
+    to_table_b = None
+    swapped = False
+    posture_a = fruit_posture(a.points)
+    if cloud_b is not None:
+        b = prepare_capture(cloud_b, names[1], options.seed)
+        posture_b = fruit_posture(b.points)
+        order = capture_order(posture_a, posture_b)
+        if order == "swapped":
+            # The vertical is the pedicle-up capture's table normal: measured on the pedicle-front
+            # capture, the vertical diameter would be the fruit's width.
+            warnings.append(f"captures: {names[0]} looks pedicle-front and {names[1]} pedicle-up "
+                            f"({_posture_words(posture_a)}; {_posture_words(posture_b)}): they were swapped, "
+                            f"{names[1]} gives the vertical")
+            a, b, swapped = b, a, True
+            posture_a = posture_b
+        elif order == "unknown":
+            # Neither a pedicle nor a long outline tells the order; say so where it matters.
+            top_a, top_b = robust_top(a.points[:, 2]), robust_top(b.points[:, 2])
+            if abs(top_b - top_a) > ORDER_MATTERS * top_a:
+                warnings.append(f"captures: the order could not be checked ({_posture_words(posture_a)}; "
+                                f"{_posture_words(posture_b)}): the vertical diameter is {1000 * top_a:.1f} mm "
+                                f"from {names[0]}, it would be {1000 * top_b:.1f} mm from {names[1]}; give the "
+                                f"pedicle-up capture first")
+    elif not posture_a.pedicle_on_top and posture_a.elongation >= MAX_UPRIGHT_ELONGATION:
+        warnings.append(f"capture: {names[0]} may show the fruit lying on its side ({_posture_words(posture_a)}): "
+                        f"the vertical diameter is then its width; capture it pedicle up")
     parts = [a.points]
     origin = [np.full(len(a.points), FROM_A)]
     colors = [a.colors]
-    to_table_b = None
     if cloud_b is not None:
-        b = prepare_capture(cloud_b, names[1], options.seed)
         table_pairs = None
         if pairs is not None:
             raw = as_pairs(pairs)
+            if swapped:  # the pairs go from the second cloud given to the first: now from A to B
+                raw = raw[:, ::-1]
             table_pairs = np.stack([raw[:, 0] @ b.to_table[:3, :3].T + b.to_table[:3, 3],
                                     raw[:, 1] @ a.to_table[:3, :3].T + a.to_table[:3, 3]], axis=1)
         registration = register_captures(b.points, a.points, pairs=table_pairs, seed=options.seed,
@@ -203,6 +280,9 @@ def measure_fruit(cloud_a: PointCloud | np.ndarray, cloud_b: PointCloud | np.nda
     shift = np.eye(4)
     shift[:2, 3] = -axis_xy
     to_fruit = shift @ a.to_table
+    to_fruit_b = None if to_table_b is None else shift @ to_table_b
+    if swapped:  # the frames are those of the clouds as given
+        to_fruit, to_fruit_b = to_fruit_b, to_fruit
     offset = np.array([axis_xy[0], axis_xy[1], 0.0])
     all_points = np.vstack([smooth, completion]) - offset
     all_origin = np.concatenate([origin, np.full(len(completion), FROM_COMPLETION)])
@@ -224,6 +304,7 @@ def measure_fruit(cloud_a: PointCloud | np.ndarray, cloud_b: PointCloud | np.nda
     }
     extra = {
         "captures": 1 if cloud_b is None else 2,
+        "capture_order": None if cloud_b is None else ("swapped" if swapped else "as given"),
         "completion": {"method": "symmetry" if len(completion) else "none", "points": int(len(completion))},
         "mesh_volume": None if mesh is None else mesh_volume(mesh),
         "ellipsoid": None if ellipsoid is None else {"axes": ellipsoid["axes"], "volume": ellipsoid["volume"],
@@ -234,9 +315,14 @@ def measure_fruit(cloud_a: PointCloud | np.ndarray, cloud_b: PointCloud | np.nda
         "table": {"normal": [float(v) for v in a.table.normal], "offset": a.table.offset,
                   "sigma": a.table.sigma},
         "frame": {"from_capture_a": to_fruit.tolist(),
-                  "from_capture_b": None if to_table_b is None else (shift @ to_table_b).tolist()},
+                  "from_capture_b": None if to_fruit_b is None else to_fruit_b.tolist()},
     }
     result = build_fruit_result(traits, points=int(len(points)), warnings=warnings, extra=extra)
     return FruitMeasurement(result=result, points=all_points, origin=all_origin, colors=all_colors, mesh=mesh,
-                            pedicle=pedicle, registration=registration, to_fruit=to_fruit,
-                            to_fruit_b=None if to_table_b is None else shift @ to_table_b)
+                            pedicle=pedicle, registration=registration, to_fruit=to_fruit, to_fruit_b=to_fruit_b)
+
+
+def _posture_words(posture: Posture) -> str:
+    """A posture in words, for a warning."""
+    return (f"{'a' if posture.pedicle_on_top else 'no'} pedicle on top, outline seen from above "
+            f"{posture.elongation:.2f} times longer than wide")

@@ -78,8 +78,9 @@ def find_table(points: np.ndarray, seed: int = 0, name: str = "cloud") -> TableP
 
     RANSAC with a tolerance from the point spacing, a robust least-squares refit, then a tolerance
     from the table's own noise (3.5 robust sigmas). The normal is turned to the side where the
-    points off the table lie (the fruit). Raises :class:`PhenoMVSError` when the largest plane is
-    too small a share of the points, or does not reach beyond the object on it.
+    points off the table lie (the fruit). Raises :class:`PhenoMVSError`, each cause with its own
+    message, when the largest plane is too small a share of the points, when nothing stands off
+    it, or when it does not reach beyond the object on it.
     """
     check_capture(points, name)
     rng = np.random.default_rng(seed)
@@ -98,10 +99,15 @@ def find_table(points: np.ndarray, seed: int = 0, name: str = "cloud") -> TableP
     if above.sum() < below.sum():
         normal, offset, distance = -normal, -offset, -distance
         above, below = below, above
-    if share < MIN_TABLE_SHARE or not above.any():
+    if share < MIN_TABLE_SHARE:
         raise PhenoMVSError(f"{name}: no table plane found (the largest plane holds {100 * share:.0f} % of the "
                             f"points, at least {100 * MIN_TABLE_SHARE:.0f} % needed): capture the fruit lying on a "
                             f"flat table with the table around it in view")
+    if not above.any():
+        # A table was found; the capture's fault is that nothing lies on it.
+        raise PhenoMVSError(f"{name}: nothing stands on the table (the table plane holds {100 * share:.0f} % of "
+                            f"the points and none lies more than {1000 * 4 * threshold:.1f} mm off it): capture "
+                            f"the fruit lying on the table")
     table_reach = _in_plane_extent(points[inliers], normal)
     object_reach = _in_plane_extent(points[above], normal)
     if table_reach < 1.3 * object_reach:
