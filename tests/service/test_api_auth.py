@@ -20,13 +20,14 @@ from phenomvs.store.storage import LocalStorage
 API = "/api/v1"
 P = f"{API}/projects/{{project_id}}"
 RULES = {
-    ("GET", "/healthz"): "public", ("GET", "/readyz"): "public", ("GET", "/metrics"): "public",
+    ("GET", "/healthz"): "public", ("GET", "/readyz"): "public", ("GET", "/metrics"): "user",
     ("GET", f"{API}/healthz"): "public", ("GET", f"{API}/readyz"): "public",
     ("GET", f"{API}/me"): "user", ("GET", f"{API}/keys"): "user", ("POST", f"{API}/keys"): "user",
     ("DELETE", f"{API}/keys/{{key_id}}"): "user", ("GET", f"{API}/options"): "user",
     ("POST", f"{API}/projects"): "user", ("GET", f"{API}/projects"): "user",
     ("GET", f"{API}/users"): "superuser", ("POST", f"{API}/users"): "superuser",
-    ("POST", f"{API}/users/{{user_id}}/keys"): "superuser",
+    ("POST", f"{API}/users/{{user_id}}/keys"): "superuser", ("GET", f"{API}/users/{{user_id}}/keys"): "superuser",
+    ("DELETE", f"{API}/users/{{user_id}}/keys/{{key_id}}"): "superuser",
     ("GET", P): "viewer", ("PATCH", P): "admin", ("DELETE", P): "admin",
     ("GET", f"{P}/storage"): "viewer", ("PUT", f"{P}/quota"): "superuser",
     ("GET", f"{P}/members"): "viewer", ("PUT", f"{P}/members/{{user_id}}"): "admin",

@@ -211,6 +211,27 @@ def test_superuser_makes_users_and_keys(client, accounts):
     assert names == ["admin", "ana"]
 
 
+def test_superuser_lists_and_revokes_any_users_keys(client, accounts):
+    admin, user = accounts.admin, accounts.user()
+    second = client.post(f"{API}/keys", json={"name": "laptop"}, headers=user.headers).json()
+    listed = client.get(f"{API}/users/{user.user_id}/keys", headers=admin.headers)
+    assert listed.status_code == 200, listed.text
+    keys = listed.json()["items"]
+    assert [k["name"] for k in keys] == ["default", "laptop"] and all("key" not in k for k in keys)
+    # The pair must match: the key of another user under this user's id revokes nothing.
+    admins_key = client.get(f"{API}/me", headers=admin.headers).json()["key"]["id"]
+    _error(client.delete(f"{API}/users/{user.user_id}/keys/{admins_key}", headers=admin.headers), 404)
+    _error(client.get(f"{API}/users/999999/keys", headers=admin.headers), 404)
+    assert client.delete(f"{API}/users/{user.user_id}/keys/{second['id']}", headers=admin.headers).status_code == 204
+    _error(client.get(f"{API}/me", headers={"Authorization": f"Bearer {second['key']}"}), 401, "unauthorized")
+    assert client.get(f"{API}/me", headers=user.headers).status_code == 200  # the user's other key still works
+    keys = {k["name"]: k for k in client.get(f"{API}/users/{user.user_id}/keys", headers=admin.headers).json()["items"]}
+    assert keys["laptop"]["revoked_at"] is not None and keys["default"]["revoked_at"] is None
+    # A plain user can do neither, not even on their own id.
+    _error(client.get(f"{API}/users/{user.user_id}/keys", headers=user.headers), 403)
+    _error(client.delete(f"{API}/users/{user.user_id}/keys/{keys['default']['id']}", headers=user.headers), 403)
+
+
 @pytest.mark.parametrize("headers", [{}, {"Authorization": "Bearer nope"}, {"Authorization": "Basic abc"},
                                      {"X-API-Key": "pmv_000000000000_" + "a" * 43}])
 def test_bad_or_missing_keys_are_401(client, headers):
@@ -236,11 +257,31 @@ def test_options_publish_the_schema(client, accounts):
     assert "reconstruct" in body["schema"]["properties"] and "traits" in body["schema"]["properties"]
 
 
-def test_metrics_count_jobs_by_state(client):
-    text = client.get("/metrics").text
+def test_metrics_count_jobs_by_state(client, accounts):
+    _error(client.get("/metrics"), 401, "unauthorized")  # a key, as for every route but the health checks
+    response = client.get("/metrics", headers=accounts.user().headers)
+    assert response.status_code == 200 and response.headers["content-type"].startswith("text/plain")
+    text = response.text
     for state in ("queued", "running", "succeeded", "failed", "canceled"):
         assert f'phenomvs_jobs{{state="{state}"}}' in text
     assert "phenomvs_broker_up" in text
+
+
+@pytest.mark.parametrize("migrated_url", ["sqlite"], indirect=True)
+def test_metrics_can_be_opened_to_a_scraper_without_a_key(settings, monkeypatch):
+    from dataclasses import replace
+
+    from fastapi.testclient import TestClient
+
+    from phenomvs.store.settings import ServiceSettings
+    from phenomvs_api.app import create_app
+
+    monkeypatch.setenv("PHENOMVS_METRICS_PUBLIC", "1")
+    assert ServiceSettings.from_env().metrics_public is True
+    with TestClient(create_app(replace(settings, metrics_public=True))) as client:
+        response = client.get("/metrics")
+        assert response.status_code == 200 and 'phenomvs_jobs{state="queued"}' in response.text
+        _error(client.get(f"{API}/projects"), 401)  # it opens /metrics only
 
 
 def test_openapi_documents_every_route(client):

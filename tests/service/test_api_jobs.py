@@ -291,6 +291,70 @@ def test_a_job_that_cannot_be_queued_fails_with_a_hint_and_503(settings, account
         assert client.get("/readyz").status_code == 503
 
 
+@pytest.mark.parametrize("migrated_url", ["sqlite"], indirect=True)
+def test_a_retry_after_a_503_creates_the_job_instead_of_replaying_queued(settings, accounts, sessions):
+    from dataclasses import replace
+
+    from fastapi.testclient import TestClient
+    from sqlalchemy import func
+
+    from phenomvs.store.models import IdempotencyRecord
+    from phenomvs_api.app import create_app
+
+    owner = accounts.user()
+    h = owner.headers
+    down = replace(settings, broker_url="redis://127.0.0.1:1/0")  # nothing listens on port 1
+    with TestClient(create_app(settings), raise_server_exceptions=False) as client:
+        project = client.post(f"{API}/projects", json={"name": "retry"}, headers=h).json()["id"]
+        plant = client.post(f"{API}/projects/{project}/plants", json={"code": "1"}, headers=h).json()["id"]
+        capture = client.post(f"{API}/projects/{project}/captures", headers=h, json={
+            "plant_id": plant, "captured_at": "2026-05-01T09:00:00Z", "source": "cloud"}).json()["id"]
+        client.post(f"{API}/projects/{project}/captures/{capture}/cloud", headers=h,
+                    files=[("file", ("p.ply", ply_ascii([(0, 0, 0), (0, 0, 1), (1, 0, 0)])))])
+    keyed = {**h, "Idempotency-Key": "job-1"}
+    with TestClient(create_app(down), raise_server_exceptions=False) as client:
+        first = client.post(f"{API}/projects/{project}/jobs", json={"capture_id": capture}, headers=keyed)
+        assert first.status_code == 503, first.text
+        again = client.post(f"{API}/projects/{project}/jobs", json={"capture_id": capture}, headers=keyed)
+        assert again.status_code == 503 and "idempotent-replayed" not in again.headers  # not a stale 202
+    with sessions() as session:
+        assert session.scalar(select(func.count()).select_from(IdempotencyRecord)) == 0
+    with TestClient(create_app(settings), raise_server_exceptions=False) as client:  # the broker is back
+        retry = client.post(f"{API}/projects/{project}/jobs", json={"capture_id": capture}, headers=keyed)
+        assert retry.status_code == 202 and "idempotent-replayed" not in retry.headers, retry.text
+        assert retry.json()["state"] == "queued"
+        replayed = client.post(f"{API}/projects/{project}/jobs", json={"capture_id": capture}, headers=keyed)
+        assert replayed.headers["idempotent-replayed"] == "true" and replayed.json()["id"] == retry.json()["id"]
+        got = client.get(f"{API}/projects/{project}/jobs/{retry.json()['id']}", headers=h).json()
+        assert got["state"] == "queued"
+        failed = [first.json()["error"]["detail"]["job_id"], again.json()["error"]["detail"]["job_id"]]
+        for job_id in failed:
+            assert client.get(f"{API}/projects/{project}/jobs/{job_id}", headers=h).json()["state"] == "failed"
+
+
+def test_cancel_of_a_running_job_whose_worker_died_ends_it_and_frees_it(client, project, sessions):
+    from datetime import timedelta
+
+    from phenomvs.store import jobs as lifecycle
+
+    headers, base = project["owner"].headers, f"{API}/projects/{project['id']}"
+    dead, live = _job(client, project), _job(client, project)
+    with transaction(sessions) as session:
+        assert lifecycle.claim_stage(session, dead["id"], "traits", "killed") is lifecycle.Claim.run
+        assert lifecycle.claim_stage(session, live["id"], "traits", "busy") is lifecycle.Claim.run
+        session.get(Job, dead["id"]).heartbeat_at = datetime.now(timezone.utc) - timedelta(minutes=5)
+    canceled = client.post(f"{base}/jobs/{dead['id']}/cancel", headers=headers)
+    assert canceled.status_code == 202 and canceled.json()["state"] == "canceled", canceled.text
+    running = client.post(f"{base}/jobs/{live['id']}/cancel", headers=headers).json()
+    assert running["state"] == "running" and running["cancel_requested"] is True  # its worker stops it
+    restarted = client.post(f"{base}/jobs/{dead['id']}/restart", headers=headers)
+    assert restarted.status_code == 202 and restarted.json()["state"] == "queued"
+    assert client.post(f"{base}/jobs/{dead['id']}/cancel", headers=headers).json()["state"] == "canceled"
+    _set(sessions, live["id"], heartbeat_at=datetime.now(timezone.utc) - timedelta(minutes=5))  # then it died
+    assert client.post(f"{base}/jobs/{live['id']}/cancel", headers=headers).json()["state"] == "canceled"
+    assert client.delete(f"{base}/captures/{project['cloud']}", headers=headers).status_code == 204
+
+
 def test_deleting_a_capture_removes_its_jobs_artifacts_and_files(client, project, sessions, settings):
     from conftest import stored_files
 

@@ -1,5 +1,8 @@
-"""The FastAPI application: ``create_app(settings)``; every route under ``/api/v1`` needs an API key
-except ``/healthz``, ``/readyz`` and ``/metrics`` (and the OpenAPI docs)."""
+"""The FastAPI application: ``create_app(settings)``; every route needs an API key except ``/healthz`` and
+``/readyz`` (and ``/metrics`` where ``PHENOMVS_METRICS_PUBLIC=1`` opens it to a keyless scraper).
+
+The OpenAPI description and docs (``/api/v1/openapi.json``, ``/api/v1/docs``) stay public on purpose: they
+describe the API, hold no data, and are what a new user reads before they have a key."""
 
 from __future__ import annotations
 
@@ -41,7 +44,8 @@ API_PREFIX = "/api/v1"
 DESCRIPTION = """PhenoMVS as a service: upload photo sets (or point clouds) of plants, run jobs that
 reconstruct and measure them, and read trait time series.
 
-* **Auth**: `Authorization: Bearer <API key>` (or `X-API-Key`); `/healthz`, `/readyz` and `/metrics` need none.
+* **Auth**: `Authorization: Bearer <API key>` (or `X-API-Key`); `/healthz` and `/readyz` need none, `/metrics` needs
+  one unless the service runs with `PHENOMVS_METRICS_PUBLIC=1`.
 * **Roles per project**: viewers read, members upload and run jobs, admins manage members. Another
   project's objects answer 404.
 * **Errors**: every 4xx/5xx has the body `{"error": {"code", "message", "detail"}}`.

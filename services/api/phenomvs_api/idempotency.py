@@ -5,7 +5,8 @@ path, body) in the same transaction as the object it created, so either both exi
 The same key with the same request replays that answer (header ``Idempotent-Replayed: true``); the
 same key with a different request is refused (422), since it is almost certainly a client bug. Keys
 are per user. Two requests with one key at the same moment: the second's insert hits the unique
-(user, key) constraint and rolls back, answering 409.
+(user, key) constraint and rolls back, answering 409. A create whose object fails right after it is
+stored (a job the queue refuses: 503) deletes its record, so that a retry creates it again.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from typing import Any
 from fastapi import Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.responses import JSONResponse
-from sqlalchemy import select
+from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
 from phenomvs.store.models import IdempotencyRecord
@@ -65,6 +66,15 @@ class Idempotency:
                            f"{HEADER} {self.key!r} was used for a different request; use a new key for a new request")
         headers = {"Idempotent-Replayed": "true", **record.response.get("headers", {})}
         return JSONResponse(record.response.get("body"), status_code=record.status_code, headers=headers)
+
+    def forget(self) -> None:
+        """Delete the stored answer of this key (in the session: the caller commits), so that a retry runs the
+        request again; for an answer that turned out untrue after it was stored (a job the queue refused)."""
+        if self.key is None:
+            return
+        self.db.flush()  # the record may still be pending in this session
+        self.db.execute(delete(IdempotencyRecord).where(IdempotencyRecord.user_id == self.user_id,
+                                                        IdempotencyRecord.key == self.key))
 
     def remember(self, status: int, body: Any, headers: dict[str, str] | None = None) -> None:
         """Store the answer (added to the session: the caller's commit stores it with the object)."""

@@ -31,8 +31,11 @@ def run_stage(self, job_id: int, stage: str) -> None:
 
 
 def sweep_orphans() -> None:
-    """Queue again the stages of jobs whose worker died or whose message was lost."""
+    """End the canceled jobs whose worker died, and queue again the stages of jobs whose worker died or whose
+    message was lost."""
     try:
+        for job_id in runner().end_abandoned_cancels():
+            logger.warning("canceled a job whose worker had stopped", extra={"job_id": job_id})
         for job_id, stage in runner().orphaned():
             logger.warning("re-queueing stage %s of an orphaned job", stage, extra={"job_id": job_id})
             send_stage(settings, job_id, stage)

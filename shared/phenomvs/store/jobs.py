@@ -25,6 +25,11 @@ STALE_AFTER_S = 20.0
 LOG_TAIL = 200
 #: Share of a job's time each stage takes, for the overall percent.
 STAGE_WEIGHTS = {"reconstruct": 0.9, "traits": 0.1, "fruit": 0.1}
+#: Workers a stage may lose (killed by the hard time limit or the OOM killer, a crash in native code) before
+#: the job fails instead of being handed to yet another worker (ServiceSettings.max_stage_kills).
+MAX_STAGE_KILLS = 3
+#: The log message of a takeover; its entries carry the count of workers the stage's run has lost.
+TAKEOVER = "taking over the stage from a worker that stopped"
 
 
 class Claim(str, enum.Enum):
@@ -56,15 +61,24 @@ def _aware(moment: datetime | None) -> datetime | None:
     return moment
 
 
+def _alive(job: Job, now: datetime, stale_after_s: float) -> bool:
+    """Whether the job's worker wrote its heartbeat within ``stale_after_s``."""
+    heartbeat = _aware(job.heartbeat_at)
+    return heartbeat is not None and now - heartbeat < timedelta(seconds=stale_after_s)
+
+
 def claim_stage(session: Session, job_id: int, stage: str, worker: str, now: datetime | None = None,
-                stale_after_s: float = STALE_AFTER_S) -> Claim:
-    """Decide, under a row lock, whether ``worker`` runs ``stage`` of job ``job_id``; mark it running if so."""
+                stale_after_s: float = STALE_AFTER_S, max_stage_kills: int = MAX_STAGE_KILLS) -> Claim:
+    """Decide, under a row lock, whether ``worker`` runs ``stage`` of job ``job_id``; mark it running if so.
+
+    Taking a stage over from a dead worker counts a kill; the ``max_stage_kills``-th ends the job as failed,
+    since a stage that kills every worker it lands on (time limit, memory) would otherwise be retried forever.
+    """
     now = now or utcnow()
     job = session.get(Job, job_id, with_for_update=True)
     if job is None or job.state.finished:
         return Claim.finished
-    heartbeat = _aware(job.heartbeat_at)
-    alive = heartbeat is not None and now - heartbeat < timedelta(seconds=stale_after_s)
+    alive = _alive(job, now, stale_after_s)
     if job.state == JobState.running and job.worker not in (None, worker) and alive:
         return Claim.busy  # its worker also handles a cancel request
     if job.cancel_requested:
@@ -78,7 +92,14 @@ def claim_stage(session: Session, job_id: int, stage: str, worker: str, now: dat
     if next_stage(job) != stage:
         return Claim.stale
     if job.state == JobState.running and job.current_stage == stage:
-        log(job, "taking over the stage from a worker that stopped", "warning", stage=stage, previous=job.worker)
+        kills = stage_kills(job, stage) + 1
+        log(job, TAKEOVER, "warning", stage=stage, previous=job.worker, stopped_workers=kills)
+        if kills >= max_stage_kills:
+            _fail(job, "stage_killed_worker",
+                  f"the {stage} stage stopped its worker {kills} times: time limit or memory (the worker was "
+                  "killed while it ran the stage, by the hard time limit, the out-of-memory killer or a crash)",
+                  _kill_hint(stage), now)
+            return Claim.finished
     job.state = JobState.running
     job.current_stage = stage
     job.worker = worker
@@ -86,9 +107,41 @@ def claim_stage(session: Session, job_id: int, stage: str, worker: str, now: dat
     job.attempts = (job.attempts or 0) + 1
     job.started_at = job.started_at or now
     job.error = None
-    job.stage_progress = {**(job.stage_progress or {}), stage: 0.0}
+    # The stage's percent is kept, not reset: a new worker starts from 0, but what the job reports never goes
+    # back (set_progress keeps the larger value); only a restart or rerun (requeue) starts it over.
+    job.stage_progress = {stage: 0.0, **(job.stage_progress or {})}
     log(job, "stage started", stage=stage, worker=worker, attempt=job.attempts)
     return Claim.run
+
+
+def stage_kills(job: Job, stage: str) -> int:
+    """Workers that the current run of ``stage`` has lost, read back from the log's takeover entries.
+
+    The count ends at the stage's last completion and at the job's last restart or rerun. It lives in the
+    log rather than in a column of its own: it is small, rare and wanted in the log anyway.
+    """
+    for entry in reversed(job.log or []):
+        if entry.get("new_run"):
+            return 0
+        if entry.get("stage") != stage:
+            continue
+        if entry.get("message") == TAKEOVER:
+            return int(entry.get("stopped_workers") or 1)
+        if entry.get("message") == "stage finished":
+            return 0
+    return 0
+
+
+def lighter_stage(stage: str) -> str:
+    """How to make a stage need less time and memory (part of the hints of the time and memory errors)."""
+    if stage == "reconstruct":
+        return "downscale the photos: lower options.reconstruct.working_size or dense_size"
+    return "upload a smaller or thinned point cloud"
+
+
+def _kill_hint(stage: str) -> str:
+    return (f"give the workers of the {stage} stage more memory or a longer PHENOMVS_JOB_TIME_LIMIT_S, or "
+            f"{lighter_stage(stage)}; then rerun the job from {stage}")
 
 
 def beat(session: Session, job_id: int, worker: str, stage: str, fraction: float | None) -> bool:
@@ -141,31 +194,111 @@ def complete_stage(session: Session, job: Job, stage: str, artifacts: list[Artif
     return following
 
 
-def fail_job(session: Session, job_id: int, code: str, message: str, hint: str | None = None) -> None:
+def _owned_by(job: Job | None, worker: str | None) -> bool:
+    """Whether the job is live and still ``worker``'s (any live job when ``worker`` is None).
+
+    A worker that stalled past the stale heartbeat has lost its stage to another worker; what it then
+    records (a cancel read as "stop", a failure, a retry) must not end the run that the other worker has.
+    """
+    return job is not None and not job.state.finished and (worker is None or job.worker == worker)
+
+
+def fail_job(session: Session, job_id: int, code: str, message: str, hint: str | None = None, *,
+             worker: str | None = None) -> bool:
+    """End the job as failed with an error a person can act on; returns whether it did (see :func:`_owned_by`)."""
     job = session.get(Job, job_id)
-    if job is None or job.state.finished:
-        return
+    if not _owned_by(job, worker):
+        return False
+    _fail(job, code, message, hint, utcnow())
+    return True
+
+
+def _fail(job: Job, code: str, message: str, hint: str | None, now: datetime) -> None:
     job.error = {"code": code, "message": message, "hint": hint, "stage": job.current_stage}
     log(job, message, "error", stage=job.current_stage, code=code)
-    _end(job, JobState.failed, utcnow())
+    _end(job, JobState.failed, now)
 
 
-def cancel_running(session: Session, job_id: int) -> None:
+def cancel_running(session: Session, job_id: int, *, worker: str | None = None) -> bool:
+    """End a running job as canceled; returns whether it did (a worker that was taken over cancels nothing)."""
     job = session.get(Job, job_id)
-    if job is None or job.state.finished:
-        return
+    if not _owned_by(job, worker):
+        return False
     log(job, "canceled", stage=job.current_stage)
     _end(job, JobState.canceled, utcnow())
+    return True
 
 
-def release_for_retry(session: Session, job_id: int, stage: str, reason: str) -> None:
+def release_for_retry(session: Session, job_id: int, stage: str, reason: str, *, worker: str | None = None) -> bool:
     """Give a stage back after a transient error: queued again, its attempt counted."""
     job = session.get(Job, job_id)
-    if job is None or job.state.finished:
-        return
+    if not _owned_by(job, worker):
+        return False
     job.state = JobState.queued
     job.worker = None
     log(job, f"transient error, retrying: {reason}", "warning", stage=stage)
+    return True
+
+
+def request_cancel(session: Session, job: Job, by: int | None, now: datetime | None = None,
+                   stale_after_s: float = STALE_AFTER_S) -> None:
+    """Cancel a live job: a queued one at once; a running one at its worker's next check (between and inside
+    stages); a running one whose worker has stopped (stale heartbeat) at once, since nobody is left to check."""
+    now = now or utcnow()
+    session.refresh(job, with_for_update=True)  # a worker may be claiming it at this moment
+    job.cancel_requested = True
+    if job.state == JobState.queued:
+        _end(job, JobState.canceled, now)
+        log(job, "canceled while queued", by=by)
+    elif job.heartbeat_at is not None and not _alive(job, now, stale_after_s):
+        # (Without any heartbeat nobody has claimed the stage yet, whatever the state says: the sweep decides.)
+        log(job, "canceled; its worker had stopped", stage=job.current_stage, by=by, previous=job.worker)
+        _end(job, JobState.canceled, now)
+    else:
+        log(job, "cancel requested", by=by)
+
+
+def end_abandoned_cancels(session: Session, now: datetime | None = None,
+                          stale_after_s: float = STALE_AFTER_S) -> list[int]:
+    """End as canceled the jobs whose cancel nobody will act on; returns their ids.
+
+    These are running jobs with a stale heartbeat (the worker died after the cancel was asked for), and
+    queued ones (the cancel came while a stage was completing, and the next stage's message is lost or
+    late). :func:`orphaned_jobs` sends no message for them, and without a message no claim cancels them.
+    """
+    now = now or utcnow()
+    pending = select(Job).where(Job.cancel_requested.is_(True), Job.state.in_([JobState.running, JobState.queued]))
+    ended = []
+    for job in session.scalars(pending.order_by(Job.id).with_for_update()):
+        if job.state == JobState.running and _alive(job, now, stale_after_s):
+            continue  # its worker reads the flag at its next heartbeat
+        log(job, "canceled; its worker had stopped" if job.state == JobState.running else "canceled while queued",
+            stage=job.current_stage, previous=job.worker)
+        _end(job, JobState.canceled, now)
+        ended.append(job.id)
+    return ended
+
+
+def requeue(job: Job, from_index: int, message: str, by: int | None) -> None:
+    """Queue a finished job again from its stage ``from_index`` (restart: 0; rerun: a later one): the stages
+    from there on start over, those before it keep their outputs. The caller commits and enqueues."""
+    progress = dict(job.stage_progress or {})
+    seconds = dict(job.stage_seconds or {})
+    for stage in job.stages[from_index:]:
+        progress[stage] = 0.0
+        seconds.pop(stage, None)
+    job.stage_progress, job.stage_seconds = progress, seconds
+    job.progress = overall_progress(job.stages, progress)  # a new run: it may go down once, here
+    job.state = JobState.queued
+    job.current_stage = job.stages[from_index] if from_index else None
+    job.queue = queue_for(job.stages[from_index])
+    job.error = None
+    job.cancel_requested = False
+    job.attempts = 0
+    job.started_at = None if from_index == 0 else job.started_at
+    job.finished_at = None
+    # new_run ends the count of stage_kills: a restart gives every stage its full number of tries.
+    log(job, message, by=by, new_run=True)
 
 
 def _end(job: Job, state: JobState, now: datetime) -> None:

@@ -22,6 +22,7 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
+from celery.exceptions import SoftTimeLimitExceeded
 from sqlalchemy import select
 from sqlalchemy.exc import OperationalError
 
@@ -31,6 +32,7 @@ from phenomvs.pipeline.outputs import PLANT_OUTPUTS
 from phenomvs.store import jobs
 from phenomvs.store.db import make_engine, session_factory, transaction
 from phenomvs.store.models import Artifact, CaptureSource, Job
+from phenomvs.store.queue import SOFT_LIMIT_MARGIN_S
 from phenomvs.store.settings import ServiceSettings
 from phenomvs.store.storage import StorageError, open_storage
 
@@ -73,7 +75,8 @@ class Runner:
     def run(self, job_id: int, stage: str) -> StageRun:
         try:
             with transaction(self.sessions) as session:
-                claim = jobs.claim_stage(session, job_id, stage, self.worker, stale_after_s=self.stale_after_s)
+                claim = jobs.claim_stage(session, job_id, stage, self.worker, stale_after_s=self.stale_after_s,
+                                         max_stage_kills=self.settings.max_stage_kills)
                 if claim is not jobs.Claim.run:
                     following = jobs.next_stage(session.get(Job, job_id)) if claim is jobs.Claim.done else None
                     logger.info("stage %s not run: %s", stage, claim.value, extra={"job_id": job_id})
@@ -90,6 +93,7 @@ class Runner:
         try:
             # Outside the claim's transaction: on S3, laying out the inputs downloads them.
             workdir = self.storage.work_dir(plan["prefix"])
+            _remove_stale_partials(workdir, stage)
             context_data = self._lay_out(plan, workdir)
             partial = context_data["workdir"] / f".{stage}.partial-{uuid.uuid4().hex[:8]}"
             context = StageContext(inputs=context_data["inputs"], workdir=context_data["workdir"],
@@ -97,6 +101,9 @@ class Runner:
                                    progress=monitor.report, should_cancel=monitor.canceled)
             output = run_stage(stage, context)
             monitor.stop()
+            if not self._owns(job_id):  # checked before the rename too: never replace the new worker's outputs
+                logger.warning("stage %s finished but the job was taken over", stage, extra={"job_id": job_id})
+                return StageRun(jobs.Claim.busy)
             final = context_data["workdir"] / stage
             if final.exists():
                 shutil.rmtree(final)
@@ -114,28 +121,46 @@ class Runner:
             logger.info("stage %s finished", stage, extra={"job_id": job_id, "stage": stage})
             return StageRun(jobs.Claim.run, following)
         except CanceledError:
-            self._end(job_id, lambda s: jobs.cancel_running(s, job_id))
+            # The monitor says "stop" on a cancel and also when the job is no longer this worker's (this one
+            # stalled past the stale heartbeat and another took the stage over, or the job was ended meanwhile):
+            # only the first is a cancel to record; the other run is left alone.
+            if self._end(job_id, lambda s: jobs.cancel_running(s, job_id, worker=self.worker)) is False:
+                logger.warning("stage %s stopped: the job was taken over or has ended", stage,
+                               extra={"job_id": job_id})
+                return StageRun(jobs.Claim.busy)
             return StageRun(jobs.Claim.canceled)
+        except SoftTimeLimitExceeded:
+            # Before the generic handler: running out of time is the job's size, not a bug to report.
+            limit = self.settings.job_time_limit_s
+            soft = max(limit - SOFT_LIMIT_MARGIN_S, 1)
+            message = f"the {stage} stage ran past its time limit ({soft} s)"
+            hint = (f"raise PHENOMVS_JOB_TIME_LIMIT_S on the workers (now {limit} s; the stage is stopped "
+                    f"{SOFT_LIMIT_MARGIN_S} s before it) or {jobs.lighter_stage(stage)}; then rerun "
+                    f"the job from {stage}")
+            self._end(job_id, lambda s: jobs.fail_job(s, job_id, "time_limit", message, hint, worker=self.worker))
+            return StageRun(jobs.Claim.finished)
         except StorageError as exc:
             reason = str(exc)
             if isinstance(exc, ConnectionError):  # the store did not answer: another try may get through
-                self._end(job_id, lambda s: jobs.release_for_retry(s, job_id, stage, reason))
+                self._end(job_id, lambda s: jobs.release_for_retry(s, job_id, stage, reason, worker=self.worker))
                 raise TransientError(reason) from exc
-            self._end(job_id, lambda s: jobs.fail_job(s, job_id, "storage", reason, STORAGE_HINT))
+            self._end(job_id, lambda s: jobs.fail_job(s, job_id, "storage", reason, STORAGE_HINT, worker=self.worker))
             return StageRun(jobs.Claim.finished)
         except PhenoMVSError as exc:
             message = str(exc)
-            self._end(job_id, lambda s: jobs.fail_job(s, job_id, "bad_input", message, _hint(stage)))
+            self._end(job_id, lambda s: jobs.fail_job(s, job_id, "bad_input", message, _hint(stage),
+                                                      worker=self.worker))
             return StageRun(jobs.Claim.finished)
         except TRANSIENT as exc:
             reason = str(exc)
-            self._end(job_id, lambda s: jobs.release_for_retry(s, job_id, stage, reason))
+            self._end(job_id, lambda s: jobs.release_for_retry(s, job_id, stage, reason, worker=self.worker))
             raise TransientError(reason) from exc
         except Exception as exc:
             logger.exception("stage %s crashed", stage, extra={"job_id": job_id, "stage": stage})
             message = f"{stage} stopped on an internal error ({type(exc).__name__}: {exc})"
             self._end(job_id, lambda s: jobs.fail_job(s, job_id, "internal", message,
-                                                      "report it with the job id; rerun the stage to try again"))
+                                                      "report it with the job id; rerun the stage to try again",
+                                                      worker=self.worker))
             return StageRun(jobs.Claim.finished)
         finally:
             monitor.stop()
@@ -144,13 +169,20 @@ class Runner:
             if workdir is not None:
                 self.storage.release_work(workdir)
 
-    def _end(self, job_id: int, write) -> None:
-        """Record how a stage ended; if the database is away, the orphan sweep runs the stage again."""
+    def _end(self, job_id: int, write):
+        """Record how a stage ended and return what ``write`` returns (None if the database is away: then the
+        orphan sweep runs the stage again)."""
         try:
             with transaction(self.sessions) as session:
-                write(session)
+                return write(session)
         except TRANSIENT:
             logger.warning("could not record the end of the stage", extra={"job_id": job_id})
+            return None
+
+    def _owns(self, job_id: int) -> bool:
+        with self.sessions() as session:
+            job = session.get(Job, job_id)
+            return job is not None and job.worker == self.worker
 
     def _plan(self, session, job: Job) -> dict:
         """What the stage reads, from the database: the job's storage prefix and options, whether the capture
@@ -212,6 +244,11 @@ class Runner:
             return jobs.orphaned_jobs(session, empty, stale_after_s=self.stale_after_s,
                                       queued_grace_s=self.queued_grace_s)
 
+    def end_abandoned_cancels(self) -> list[int]:
+        """End the jobs whose cancel nobody will act on (their worker died); see :func:`jobs.end_abandoned_cancels`."""
+        with transaction(self.sessions) as session:
+            return jobs.end_abandoned_cancels(session, stale_after_s=self.stale_after_s)
+
 
 class _Monitor(threading.Thread):
     """Writes heartbeat and progress of a running stage; reads the cancel flag."""
@@ -250,6 +287,18 @@ def _sha256(path: Path) -> str:
 
 
 STORAGE_HINT = "check STORAGE_URL, the bucket and the credentials of the worker; then rerun the stage"
+
+
+def _remove_stale_partials(workdir: Path, stage: str) -> None:
+    """Remove the ``.{stage}.partial-*`` folders that killed runs of the stage left in the job's folder.
+
+    A worker killed with SIGKILL (hard time limit, OOM) runs no ``finally``; on a reconstruction such a
+    folder holds gigabytes of depth maps. Only a worker that has claimed the stage calls this, so any
+    earlier run's owner is dead or has lost the stage (its outputs would be dropped anyway).
+    """
+    for stale in workdir.glob(f".{stage}.partial-*"):
+        logger.info("removing %s, left by a run of stage %s that was stopped", stale.name, stage)
+        shutil.rmtree(stale, ignore_errors=True)
 
 
 def _hint(stage: str) -> str:

@@ -16,14 +16,17 @@ from pathlib import Path
 MiB = 1024 * 1024
 
 
-def _int(name: str, default: int) -> int:
+def _int(name: str, default: int, minimum: int | None = None) -> int:
     text = os.environ.get(name)
     if text is None or text == "":
         return default
     try:
-        return int(text)
+        value = int(text)
     except ValueError:
         raise ValueError(f"{name} must be a whole number, got {text!r}") from None
+    if minimum is not None and value < minimum:
+        raise ValueError(f"{name} must be {minimum} or more, got {text!r}")
+    return value
 
 
 def _float(name: str, default: float) -> float:
@@ -83,10 +86,15 @@ class ServiceSettings:
     queued_grace_s: float = 60.0
     #: Seconds between a worker's sweeps for such orphaned jobs.
     sweep_interval_s: float = 30.0
+    #: Workers a stage may lose (killed by the hard time limit, the OOM killer, a crash) before the job fails
+    #: rather than going to yet another worker (phenomvs.store.jobs.MAX_STAGE_KILLS).
+    max_stage_kills: int = 3
     #: Seconds an uncommitted chunked upload may stay idle before it is swept.
     upload_stale_s: float = 24 * 3600.0
     #: Seconds between two passes of the API's webhook dispatcher (0: no dispatcher in this process).
     webhook_poll_s: float = 2.0
+    #: ``/metrics`` without an API key, for a Prometheus scraper on an internal network; by default it needs one.
+    metrics_public: bool = False
 
     @classmethod
     def from_env(cls) -> ServiceSettings:
@@ -111,6 +119,8 @@ class ServiceSettings:
             stale_after_s=_float("PHENOMVS_STALE_AFTER_S", cls.stale_after_s),
             queued_grace_s=_float("PHENOMVS_QUEUED_GRACE_S", cls.queued_grace_s),
             sweep_interval_s=_float("PHENOMVS_SWEEP_INTERVAL_S", cls.sweep_interval_s),
+            max_stage_kills=_int("PHENOMVS_MAX_STAGE_KILLS", cls.max_stage_kills, minimum=1),
             upload_stale_s=_float("PHENOMVS_UPLOAD_STALE_S", cls.upload_stale_s),
             webhook_poll_s=_float("PHENOMVS_WEBHOOK_POLL_S", cls.webhook_poll_s),
+            metrics_public=_flag("PHENOMVS_METRICS_PUBLIC", cls.metrics_public),
         )

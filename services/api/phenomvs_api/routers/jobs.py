@@ -19,7 +19,7 @@ from phenomvs.store.models import Artifact, Capture, Job, JobState
 from phenomvs.store.queue import queue_for
 from phenomvs_api.deps import DB, CurrentCaller, Member, Paging, Viewer, paginate, settings
 from phenomvs_api.errors import ApiError, responses
-from phenomvs_api.idempotency import created, idempotency, request_digest
+from phenomvs_api.idempotency import Idempotency, created, idempotency, request_digest
 from phenomvs_api.schemas import JobCreate, JobOut, OptionsOut, Page, Rerun, StageOut
 
 router = APIRouter(tags=["jobs"], responses=responses(400, 401, 404, 422))
@@ -54,8 +54,12 @@ def _location(job: Job) -> str:
     return f"/api/v1/projects/{job.project_id}/jobs/{job.id}"
 
 
-def enqueue(request: Request, db, job: Job) -> None:
-    """Hand the committed job to its queue; if the broker is down the job fails with a hint, and 503."""
+def enqueue(request: Request, db, job: Job, idem: Idempotency | None = None) -> None:
+    """Hand the committed job to its queue; if the broker is down the job fails with a hint, and 503.
+
+    The create's ``Idempotency-Key`` record (``idem``) is deleted then: it holds the 202 "queued" answer,
+    and a retry with the same key must create a job that runs, not replay an answer that is no longer true.
+    """
     try:
         from phenomvs.store.queue import enqueue_job
     except ImportError:  # the queue module lands with the workers; until then jobs wait in the database
@@ -71,7 +75,9 @@ def enqueue(request: Request, db, job: Job) -> None:
             job.finished_at = _now()
             job.error = {"code": "broker_unavailable", "message": "the job queue is unavailable",
                          "hint": f"restart the job (POST {_location(job)}/restart) when the service is ready"}
-            db.commit()
+        if idem is not None:
+            idem.forget()
+        db.commit()
         raise ApiError(503, "unavailable", "the job queue is unavailable; the job was not started",
                        {"job_id": job.id}, headers={"Retry-After": "10"}) from None
 
@@ -110,7 +116,7 @@ def create_job(project_id: int, body: JobCreate, request: Request, access: Membe
     db.flush()
     answer = created(202, job_out(db, job), idem, _location(job))
     db.commit()
-    enqueue(request, db, job)
+    enqueue(request, db, job, idem)
     return answer
 
 
@@ -139,41 +145,20 @@ def _accepted(db, job: Job) -> JSONResponse:
 
 
 @router.post("/projects/{project_id}/jobs/{job_id}/cancel", status_code=202, response_model=JobOut,
-             summary="Cancel a job: a queued one at once, a running one at its next check",
+             summary="Cancel a job: a queued one at once, a running one at its next check (at once if its "
+             "worker has stopped)",
              responses=responses(403, 409))
-def cancel_job(job_id: int, access: Member, db: DB):
+def cancel_job(job_id: int, request: Request, access: Member, db: DB):
     job = get_in_project(db, Job, job_id, access.project.id, "job")
     if job.state.finished:
         raise Conflict(f"job {job.id} already {job.state.value}")
-    if job.state == JobState.queued:
-        job.state = JobState.canceled
-        job.finished_at = _now()
-        job.cancel_requested = True
-        lifecycle.log(job, "canceled while queued", by=access.user.id)
-    else:
-        job.cancel_requested = True
-        lifecycle.log(job, "cancel requested", by=access.user.id)
+    lifecycle.request_cancel(db, job, access.user.id, stale_after_s=settings(request).stale_after_s)
     db.commit()
     return _accepted(db, job)
 
 
 def _requeue(request: Request, db, job: Job, from_index: int, message: str, by: int) -> JSONResponse:
-    progress = dict(job.stage_progress or {})
-    seconds = dict(job.stage_seconds or {})
-    for stage in job.stages[from_index:]:
-        progress[stage] = 0.0
-        seconds.pop(stage, None)
-    job.stage_progress, job.stage_seconds = progress, seconds
-    job.progress = lifecycle.overall_progress(job.stages, progress)  # a new run: it may go down once, here
-    job.state = JobState.queued
-    job.current_stage = job.stages[from_index] if from_index else None
-    job.queue = queue_for(job.stages[from_index])
-    job.error = None
-    job.cancel_requested = False
-    job.attempts = 0
-    job.started_at = None if from_index == 0 else job.started_at
-    job.finished_at = None
-    lifecycle.log(job, message, by=by)
+    lifecycle.requeue(job, from_index, message, by)
     db.commit()
     enqueue(request, db, job)
     return _accepted(db, job)

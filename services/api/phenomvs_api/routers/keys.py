@@ -1,4 +1,4 @@
-"""The caller, their API keys, and (for superusers) users."""
+"""The caller, their API keys, and (for superusers) users and any user's keys."""
 
 from __future__ import annotations
 
@@ -83,3 +83,23 @@ def create_user_key(user_id: int, body: KeyCreate, who: Superuser, db: DB):
     answer = KeyCreated(**KeyOut.model_validate(new.row).model_dump(), key=new.secret)
     db.commit()
     return answer
+
+
+@router.get("/users/{user_id}/keys", summary="List a user's API keys, revoked ones included (superuser)",
+            response_model=Page[KeyOut], responses=responses(403, 404))
+def list_user_keys(user_id: int, who: Superuser, db: DB, page: Paging):
+    if db.get(User, user_id) is None:
+        raise NotFound(f"user {user_id} not found")
+    rows, cursor = paginate(db, select(ApiKey).where(ApiKey.user_id == user_id), ApiKey.id, page)
+    return Page(items=[KeyOut.model_validate(k) for k in rows], next_cursor=cursor)
+
+
+@router.delete("/users/{user_id}/keys/{key_id}", status_code=204,
+               summary="Revoke any user's API key, e.g. a lost or leaked one (superuser)", responses=responses(403, 404))
+def revoke_user_key(user_id: int, key_id: int, who: Superuser, db: DB):
+    key = db.get(ApiKey, key_id)
+    if key is None or key.user_id != user_id:  # the pair must match: a typo in either revokes nothing
+        raise NotFound(f"user {user_id} has no key {key_id}")
+    auth.revoke(db, key)
+    db.commit()
+    return Response(status_code=204)

@@ -1,8 +1,10 @@
 """Prometheus ``/metrics``: jobs by state, stage durations, queue depths, request counts.
 
-No key is needed, as for the health checks: a Prometheus scraper rarely carries one, and what this
-page shows is aggregate numbers only (counts per state, duration histograms per stage, queue
-lengths), never a project, plant or user name or id. Expose it on the internal network only.
+It needs a valid API key, as every route but the health checks: give the scraper one
+(``authorization: {credentials: <key>}`` in Prometheus' scrape config). What it shows is aggregate
+numbers only (counts per state, duration histograms per stage, queue lengths), never a project, plant
+or user name or id, yet how busy the lab's service is is not for anyone on the network to read. A scraper
+that cannot carry a key, on an internal network, gets it without one with ``PHENOMVS_METRICS_PUBLIC=1``.
 The job figures are read from the database at each scrape, so every API replica reports the same.
 """
 
@@ -11,12 +13,15 @@ from __future__ import annotations
 import logging
 from collections import defaultdict
 
-from fastapi import APIRouter, Request, Response
+from fastapi import APIRouter, Depends, Request, Response
+from fastapi.concurrency import run_in_threadpool
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, generate_latest
 from prometheus_client.core import GaugeMetricFamily, HistogramMetricFamily
 from sqlalchemy import func, select
 
 from phenomvs.store.models import Job, JobState
+from phenomvs_api.deps import caller, gated_session
+from phenomvs_api.errors import responses
 
 router = APIRouter(tags=["health"])
 log = logging.getLogger("phenomvs.api")
@@ -69,8 +74,18 @@ class ServiceCollector:
         yield up
 
 
-@router.get("/metrics", summary="Prometheus metrics (no key: aggregate figures only)", response_class=Response,
-            responses={200: {"content": {CONTENT_TYPE_LATEST: {}}, "description": "Prometheus text format"}})
+async def scraper_access(request: Request) -> None:
+    """A valid API key (any user's), unless ``PHENOMVS_METRICS_PUBLIC=1`` opens the page to a keyless scraper."""
+    if request.app.state.settings.metrics_public:
+        return
+    async with gated_session(request) as db:
+        await run_in_threadpool(caller, request, db)
+
+
+@router.get("/metrics", summary="Prometheus metrics (aggregate figures; needs a key unless PHENOMVS_METRICS_PUBLIC=1)",
+            response_class=Response, dependencies=[Depends(scraper_access)],
+            responses={200: {"content": {CONTENT_TYPE_LATEST: {}}, "description": "Prometheus text format"},
+                       **responses(401)})
 def metrics(request: Request):
     registry: CollectorRegistry = request.app.state.metrics
     return Response(generate_latest(registry), media_type=CONTENT_TYPE_LATEST)
