@@ -92,7 +92,14 @@ class Caller:
 
 
 def caller(request: Request, db: DB) -> Caller:
-    """The user whose API key the request carries (``Authorization: Bearer <key>`` or ``X-API-Key``); else 401."""
+    """The user whose API key the request carries (``Authorization: Bearer <key>`` or ``X-API-Key``); else 401.
+
+    Looked up once a request: a route that asks for the caller and a project role gets the caller that
+    the role's check found.
+    """
+    known = getattr(request.state, "caller", None)
+    if known is not None:
+        return known
     presented = _presented_key(request)
     if not presented:
         raise ApiError(401, "unauthorized", "an API key is needed: send 'Authorization: Bearer <key>'",
@@ -104,7 +111,8 @@ def caller(request: Request, db: DB) -> Caller:
     if db.dirty:  # last_used_at moved on
         db.commit()
     request.state.user_id = key.user_id
-    return Caller(key.user, key)
+    request.state.caller = Caller(key.user, key)
+    return request.state.caller
 
 
 CurrentCaller = Annotated[Caller, Depends(caller)]
@@ -120,8 +128,10 @@ Superuser = Annotated[Caller, Depends(superuser)]
 
 
 def _role(needed: Role):
-    def dependency(project_id: int, who: CurrentCaller, db: DB) -> ProjectAccess:
-        return project_access(db, who.user, project_id, needed)
+    async def dependency(request: Request, project_id: int, db: DB) -> ProjectAccess:
+        # The key and the role in one trip to a worker thread, not one each: under load a thread hop
+        # costs as much as a query (every project route, a job-status poll above all, starts here).
+        return await run_in_threadpool(lambda: project_access(db, caller(request, db).user, project_id, needed))
 
     dependency.__name__ = f"require_{needed.value}"
     dependency.needed_role = needed  # read by the authorization test and the docs
