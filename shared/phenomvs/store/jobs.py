@@ -28,8 +28,6 @@ STAGE_WEIGHTS = {"reconstruct": 0.9, "traits": 0.1, "fruit": 0.1}
 #: Workers a stage may lose (killed by the hard time limit or the OOM killer, a crash in native code) before
 #: the job fails instead of being handed to yet another worker (ServiceSettings.max_stage_kills).
 MAX_STAGE_KILLS = 3
-#: The log message of a takeover; its entries carry the count of workers the stage's run has lost.
-TAKEOVER = "taking over the stage from a worker that stopped"
 
 
 class Claim(str, enum.Enum):
@@ -92,8 +90,9 @@ def claim_stage(session: Session, job_id: int, stage: str, worker: str, now: dat
     if next_stage(job) != stage:
         return Claim.stale
     if job.state == JobState.running and job.current_stage == stage:
-        kills = stage_kills(job, stage) + 1
-        log(job, TAKEOVER, "warning", stage=stage, previous=job.worker, stopped_workers=kills)
+        kills = job.stage_kills = (job.stage_kills or 0) + 1
+        log(job, "taking over the stage from a worker that stopped", "warning", stage=stage, previous=job.worker,
+            stopped_workers=kills)
         if kills >= max_stage_kills:
             _fail(job, "stage_killed_worker",
                   f"the {stage} stage stopped its worker {kills} times: time limit or memory (the worker was "
@@ -112,24 +111,6 @@ def claim_stage(session: Session, job_id: int, stage: str, worker: str, now: dat
     job.stage_progress = {stage: 0.0, **(job.stage_progress or {})}
     log(job, "stage started", stage=stage, worker=worker, attempt=job.attempts)
     return Claim.run
-
-
-def stage_kills(job: Job, stage: str) -> int:
-    """Workers that the current run of ``stage`` has lost, read back from the log's takeover entries.
-
-    The count ends at the stage's last completion and at the job's last restart or rerun. It lives in the
-    log rather than in a column of its own: it is small, rare and wanted in the log anyway.
-    """
-    for entry in reversed(job.log or []):
-        if entry.get("new_run"):
-            return 0
-        if entry.get("stage") != stage:
-            continue
-        if entry.get("message") == TAKEOVER:
-            return int(entry.get("stopped_workers") or 1)
-        if entry.get("message") == "stage finished":
-            return 0
-    return 0
 
 
 def lighter_stage(stage: str) -> str:
@@ -182,6 +163,7 @@ def complete_stage(session: Session, job: Job, stage: str, artifacts: list[Artif
     job.stage_seconds = {**(job.stage_seconds or {}), stage: round(seconds, 3)}
     job.progress = max(job.progress or 0.0, overall_progress(job.stages, job.stage_progress))
     log(job, "stage finished", stage=stage, seconds=round(seconds, 3), artifacts=len(artifacts))
+    job.stage_kills = 0
     following = next_stage(job)
     if following is None:
         _end(job, JobState.succeeded, utcnow())
@@ -297,8 +279,8 @@ def requeue(job: Job, from_index: int, message: str, by: int | None) -> None:
     job.attempts = 0
     job.started_at = None if from_index == 0 else job.started_at
     job.finished_at = None
-    # new_run ends the count of stage_kills: a restart gives every stage its full number of tries.
-    log(job, message, by=by, new_run=True)
+    job.stage_kills = 0  # a restart gives every stage its full number of tries
+    log(job, message, by=by)
 
 
 def _end(job: Job, state: JobState, now: datetime) -> None:

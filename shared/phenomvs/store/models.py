@@ -207,6 +207,9 @@ class Job(Base):
     queue: Mapped[str] = mapped_column(String(32), default="traits")
     progress: Mapped[float] = mapped_column(Float, default=0.0)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
+    # Workers the running stage has lost (taken over after a stale heartbeat); 0 again when a stage completes
+    # or the job is restarted. Capped by ServiceSettings.max_stage_kills.
+    stage_kills: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
     # The worker running the current stage and its last sign of life: a new worker takes over a
     # job whose heartbeat is stale (its worker was killed), and leaves alone one that is fresh.
     worker: Mapped[str | None] = mapped_column(String(255))
