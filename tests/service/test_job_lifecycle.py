@@ -16,7 +16,7 @@ from conftest import cloud_job
 from phenomvs.errors import PhenoMVSError
 from phenomvs.store import jobs
 from phenomvs.store.db import transaction
-from phenomvs.store.models import Job, JobState
+from phenomvs.store.models import CaptureKind, Job, JobState
 from phenomvs.store.runner import Runner
 from phenomvs.store.settings import ServiceSettings
 from phenomvs.synth import make_twin
@@ -254,3 +254,26 @@ def test_a_new_run_of_a_stage_removes_the_partial_folders_of_killed_runs(setting
     assert seen["partials"] == [".fruit.partial-other"]  # gone before the stage ran; other stages' kept
     assert sorted(p.name for p in workdir.glob(".*.partial-*")) == [".fruit.partial-other"]
     assert _get(sessions, job_id).error["code"] == "bad_input"
+
+
+# ------------------------------------------------------------------ the capture's kind reaches the stage
+
+
+@pytest.mark.parametrize("migrated_url", ["sqlite"], indirect=True)
+def test_a_stage_is_told_the_kind_of_its_capture(settings, sessions, cloud, monkeypatch):
+    """A fruit's photo groups are its poses, reconstructed apart: the stage must know the capture is a fruit."""
+    import phenomvs.store.runner as runner_module
+    from phenomvs.pipeline.jobs import StageOutput
+
+    seen = {}
+
+    def run_stage(name, context):
+        seen[name] = context.kind
+        return StageOutput()
+
+    monkeypatch.setattr(runner_module, "run_stage", run_stage)
+    plant = cloud_job(settings, cloud)
+    fruit = cloud_job(settings, cloud, stages=("fruit",), kind=CaptureKind.fruit)
+    Runner(settings, worker="w").run(plant, "traits")
+    Runner(settings, worker="w").run(fruit, "fruit")
+    assert seen == {"traits": "plant", "fruit": "fruit"}

@@ -10,7 +10,11 @@ HTTP; the worker turns a :class:`StageOutput` into artifacts and observations.
 |---------------|----------------------------|---------------------------------------------------------|
 | `reconstruct` | photos (capture uploads)   | `cloud.ply` (metres, z up), sparse model, cameras, report |
 | `traits`      | a cloud: `reconstruct`'s or the uploaded one | `traits.json`, `plant.ply`, skeleton, `plant.png` |
-| `fruit`       | one or two fruit clouds    | `fruit.json`, `fruit.ply`                               |
+| `fruit`       | one or two fruit clouds: uploaded, or `reconstruct`'s poses | `fruit.json`, `fruit.ply`     |
+
+A plant's image groups (upper and lower ring) go into one joint reconstruction. A picked fruit's
+groups are its poses (pedicle up, then pedicle to the front, in the order of their names): the fruit
+was turned on the table between them, so each is reconstructed on its own into `fruit_pose_<n>.ply`.
 """
 
 from __future__ import annotations
@@ -28,6 +32,8 @@ from phenomvs.errors import PhenoMVSError
 
 #: Every stage a job may run, in pipeline order.
 JOB_STAGES = ("reconstruct", "traits", "fruit")
+#: The cloud of a fruit capture's n-th pose (from 1), as the reconstruction of its photos writes it.
+FRUIT_POSE_CLOUD = "fruit_pose_{}.ply"
 
 CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".txt", ".csv", ".pts", ".las", ".laz")
 #: The rig path's cloud with the support pole removed, as a reconstruct stage stores it.
@@ -169,6 +175,7 @@ class StageContext:
     inputs: Path  # the capture's uploads: photos (in group sub-folders) or one cloud file
     workdir: Path
     options: JobOptions
+    kind: Literal["plant", "fruit"] = "plant"  # the capture's: a fruit's photo groups are poses, not rings
     output: Path | None = None
     progress: Progress = lambda fraction: None
     should_cancel: Callable[[], bool] = lambda: False
@@ -204,6 +211,8 @@ def _reconstruct(context: StageContext) -> StageOutput:
     options = context.options.reconstruct
     if options.rig is not None:
         return _reconstruct_rig(context)
+    if context.kind == "fruit":
+        return _reconstruct_fruit_poses(context)
     from phenomvs.reconstruct import reconstruct  # heavy (pycolmap): imported when a job needs it
 
     out = context.output_dir("reconstruct")
@@ -211,6 +220,48 @@ def _reconstruct(context: StageContext) -> StageOutput:
                          progress=lambda stage, fraction: context.progress(fraction),
                          should_cancel=context.should_cancel)
     return StageOutput(files=[p for p in (result.cloud_path, result.cameras_path, result.report_path) if p.is_file()])
+
+
+def _reconstruct_fruit_poses(context: StageContext) -> StageOutput:
+    """Each pose of a picked fruit (one image group each, in name order) reconstructed on its own."""
+    import cv2
+
+    from phenomvs.reconstruct import reconstruct
+    from phenomvs.reconstruct.scale import detect_in_image
+
+    def refusal(pose: Path, why: str) -> PhenoMVSError:
+        return PhenoMVSError(f"the photos of pose {pose.name!r} {why}: no metric scale: place the printed markers "
+                             "(phenomvs markers) on the table beside the fruit, or set reconstruct.scale_factor")
+
+    def shows_a_marker(photo: Path) -> bool:
+        image = cv2.imread(str(photo), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
+        return image is not None and bool(detect_in_image(image, options.marker_dictionary))
+
+    poses = sorted(p for p in Path(context.inputs).iterdir() if p.is_dir())
+    if not 1 <= len(poses) <= 2:
+        raise PhenoMVSError(f"a fruit's photos come in one or two image groups, one per pose (pedicle up, then "
+                            f"pedicle to the front), found {len(poses)}")
+    options = context.options.reconstruct.core()
+    if options.scale_factor is None:
+        # Checked before any pose is reconstructed (minutes that could only end in the refusal below); any() stops
+        # at the first photo with a marker, usually the first photo.
+        for pose in poses:
+            if not any(shows_a_marker(p) for p in sorted(pose.rglob("*")) if p.is_file()):
+                raise refusal(pose, "show no printed marker")
+    out = context.output_dir("reconstruct")
+    files = []
+    for n, pose in enumerate(poses, 1):
+        result = reconstruct(pose, out / pose.name, options,
+                             progress=lambda stage, fraction, n=n: context.progress((n - 1 + fraction) / len(poses)),
+                             should_cancel=context.should_cancel)
+        if not result.report.get("summary", {}).get("metric"):
+            # Fruit diameters in arbitrary units would be stored as millimetres: refuse rather than mislead.
+            raise refusal(pose, "gave no metric scale")
+        cloud = out / FRUIT_POSE_CLOUD.format(n)
+        result.cloud_path.replace(cloud)
+        report = result.report_path.replace(out / f"report_pose_{n}.json")
+        files += [cloud, report]
+    return StageOutput(files=files)
 
 
 def _reconstruct_rig(context: StageContext) -> StageOutput:
@@ -277,6 +328,12 @@ def uploaded_clouds(context: StageContext) -> list[Path]:
     return sorted(p for p in context.inputs.rglob("*") if p.suffix.lower() in CLOUD_SUFFIXES)
 
 
+def reconstructed_poses(context: StageContext) -> list[Path]:
+    """The clouds of a fruit's poses written by the reconstruction of its photos, in pose order."""
+    reconstruction = context.workdir / "reconstruct"
+    return [path for n in (1, 2) if (path := reconstruction / FRUIT_POSE_CLOUD.format(n)).is_file()]
+
+
 def stage_cloud(context: StageContext) -> Path:
     """The uploaded cloud of a cloud capture."""
     clouds = uploaded_clouds(context)
@@ -305,10 +362,10 @@ def _fruit(context: StageContext) -> StageOutput:
     from phenomvs.fruit import measure_fruit
     from phenomvs.fruit.outputs import write_fruit_outputs
 
-    clouds = uploaded_clouds(context)
+    clouds = uploaded_clouds(context) or reconstructed_poses(context)
     if not 1 <= len(clouds) <= 2:
         raise PhenoMVSError(f"a fruit capture needs one or two clouds (pedicle up, then pedicle to the front), "
-                            f"found {len(clouds)}")
+                            f"found {len(clouds)}: upload them, or reconstruct the photos of the poses first")
     context.progress(0.1)
     measurement = measure_fruit(*(read_cloud(path) for path in clouds), names=tuple(p.name for p in clouds))
     files = write_fruit_outputs(context.output_dir("fruit"), measurement)

@@ -97,7 +97,7 @@ class Runner:
             context_data = self._lay_out(plan, workdir)
             partial = context_data["workdir"] / f".{stage}.partial-{uuid.uuid4().hex[:8]}"
             context = StageContext(inputs=context_data["inputs"], workdir=context_data["workdir"],
-                                   options=context_data["options"], output=partial,
+                                   options=context_data["options"], kind=context_data["kind"], output=partial,
                                    progress=monitor.report, should_cancel=monitor.canceled)
             output = run_stage(stage, context)
             monitor.stop()
@@ -186,14 +186,14 @@ class Runner:
 
     def _plan(self, session, job: Job) -> dict:
         """What the stage reads, from the database: the job's storage prefix and options, whether the capture
-        is of photos, and its uploaded inputs as ``(name, key)`` in upload order."""
+        is of photos, its kind (plant or fruit), and its uploaded inputs as ``(name, key)`` in upload order."""
         capture = job.capture
         kinds = PHOTO_KINDS if capture.source == CaptureSource.photos else CLOUD_KINDS
         rows = session.scalars(select(Artifact).where(Artifact.capture_id == capture.id, Artifact.job_id.is_(None),
                                                       Artifact.kind.in_(kinds))).all()
         uploads = [(row.name, row.path) for row in sorted(rows, key=lambda artifact: artifact.id)]
         return {"prefix": f"projects/{job.project_id}/jobs/{job.id}", "options": parse_options(job.options),
-                "photos": capture.source == CaptureSource.photos, "uploads": uploads}
+                "photos": capture.source == CaptureSource.photos, "kind": capture.kind.value, "uploads": uploads}
 
     def _lay_out(self, plan: dict, workdir: Path) -> dict:
         """The stage's inputs: the capture's uploads as a folder (photos) or a file (cloud), and the workdir
@@ -212,7 +212,8 @@ class Runner:
                 link.symlink_to(self._local_input(key))
         else:
             inputs = self._local_input(uploads[0][1]) if uploads else workdir / "no-cloud-uploaded"
-        return {"inputs": inputs, "workdir": workdir, "prefix": plan["prefix"], "options": plan["options"]}
+        return {"inputs": inputs, "workdir": workdir, "prefix": plan["prefix"], "options": plan["options"],
+                "kind": plan["kind"]}
 
     def _local_input(self, key: str) -> Path:
         """A local file of an uploaded input; a missing one is the capture's problem, told as such."""
