@@ -43,7 +43,7 @@ def lay_out_uploads(photos: Path, workdir: Path) -> Path:
 
 
 def run_like_worker(stage: str, inputs: Path, workdir: Path, progress: list | None = None):
-    """One stage as :class:`phenomvs.store.runner.StageRunner` runs it: into a partial folder, renamed when done."""
+    """One stage as :class:`phenomvs.store.runner.Runner` runs it: into a partial folder, renamed when done."""
     from phenomvs.pipeline.jobs import StageContext, parse_options, run_stage
 
     partial = workdir / f".{stage}.partial-{uuid.uuid4().hex[:8]}"
