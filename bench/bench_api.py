@@ -16,6 +16,7 @@ from datetime import datetime, timedelta, timezone
 from pathlib import Path
 
 from fastapi.testclient import TestClient
+from sqlalchemy import text
 
 from phenomvs.store import auth, migrate
 from phenomvs.store.db import make_engine, session_factory, transaction
@@ -67,6 +68,9 @@ def main() -> None:
                 job_id = job.id
         db.execute(Observation.__table__.insert(), rows)
         project_id = project.id
+    if url.startswith("postgresql"):  # as autovacuum would soon after a bulk load: plans from real statistics
+        with transaction(sessions) as db:
+            db.execute(text("ANALYZE"))
     print(f"seeded {plants} plants × {TRAITS} traits × {DATES} dates = {len(rows)} observations "
           f"in {time.perf_counter() - seeding:.0f} s")
     settings = ServiceSettings(state_dir=tmp, database_url=url, broker_url=f"sqla+sqlite:///{tmp}/b.db",
