@@ -2,6 +2,9 @@
 
     .venv/bin/python bench/bench_reconstruct.py                      # 100 photos, 2 rings, 1600 px
     .venv/bin/python bench/bench_reconstruct.py --photos 30 --width 640 --marker-size 0.08   # quick
+    # one stage changed, the earlier ones reused from a kept run (their costs are that run's):
+    .venv/bin/python bench/bench_reconstruct.py --skip-defaults --keep /tmp/b --capture /tmp/b/capture \
+        --resume /tmp/b/phenomvs --start-stage mapping --name global --option mapper=global --tag global
 
 PhenoMVS (``phenomvs.reconstruct`` with its default options) and pycolmap with its defaults
 (full resolution, 8192 SIFT features with 2x upsampling, exhaustive matching, incremental mapping;
@@ -38,19 +41,45 @@ def render(out: Path, photos: int, width: int, rings: int, stage: int, seed: int
     return {"seconds": time.perf_counter() - start}
 
 
-def run_phenomvs(capture: Path, work: Path, marker_size: float) -> dict:
+def parse_overrides(pairs: list[str]) -> dict:
+    """``KEY=VALUE`` strings to option overrides; VALUE is read as JSON where it parses (numbers, null),
+    else kept as a string (``mapper=global``)."""
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep:
+            raise SystemExit(f"--option wants KEY=VALUE, got {pair!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def run_phenomvs(capture: Path, work: Path, marker_size: float, overrides: dict | None = None,
+                 resume: Path | None = None, start_stage: str | None = None) -> dict:
+    """PhenoMVS on ``capture`` into ``work``; ``overrides`` change the default options; ``resume``
+    (an earlier run's folder) is copied into ``work`` and the run restarts at ``start_stage``, so a
+    change to a late stage is timed without rerunning the early ones (their costs come from that run)."""
     from phenomvs.cloud.io import read_cloud
     from phenomvs.reconstruct import ReconstructOptions, reconstruct
     from phenomvs.reconstruct.twin_check import camera_accuracy, cloud_accuracy
 
     floor_z = json.loads((capture / "cameras.json").read_text())["floor_z"]
-    options = ReconstructOptions(marker_side=marker_size, marker_height=floor_z)
+    values = {"marker_side": marker_size, "marker_height": floor_z} | dict(overrides or {})
+    if resume is not None:
+        if work.exists():
+            shutil.rmtree(work)
+        shutil.copytree(resume, work)
+        values["start_stage"] = start_stage
+    options = ReconstructOptions.from_dict(values)
     result = reconstruct(capture / "images", work, options)
     cameras = camera_accuracy(result.cameras_path, capture / "cameras.json")
     cloud = cloud_accuracy(read_cloud(result.cloud_path).points, cameras.pop("transform"), capture / "mesh.ply",
                            capture / "cameras.json")
     stages = {k: v["cost"] for k, v in result.report["stages"].items()}
-    return {"summary": result.report["summary"], "stages": stages, "cameras": cameras, "cloud": cloud}
+    return {"summary": result.report["summary"], "stages": stages, "cameras": cameras, "cloud": cloud,
+            "options": result.report["options"], "resumed_at": start_stage if resume is not None else None}
 
 
 def run_defaults(capture: Path, work: Path) -> dict:
@@ -148,7 +177,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--skip-defaults", action="store_true", help="leave out the pycolmap-defaults run")
     parser.add_argument("--keep", type=Path, help="keep the capture and outputs in this folder")
     parser.add_argument("--capture", type=Path, help="use this rendered capture (render_capture's folder) instead")
+    parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                        help="a PhenoMVS option other than its default (repeatable), e.g. mapper=global")
+    parser.add_argument("--name", default="phenomvs", help="output subfolder of the PhenoMVS run (with --keep)")
+    parser.add_argument("--resume", type=Path, help="an earlier PhenoMVS output folder to restart from")
+    parser.add_argument("--start-stage", help="with --resume: the first stage to rerun (e.g. dense)")
+    parser.add_argument("--tag", help="suffix of the results file name (bench/results/reconstruct[_tag].json)")
     args = parser.parse_args(argv)
+    if args.resume is not None and args.start_stage is None:
+        parser.error("--resume needs --start-stage")
     root = args.keep or Path(tempfile.mkdtemp(prefix="phenomvs-bench-rec-"))
     try:
         capture = args.capture or root / "capture"
@@ -159,12 +196,13 @@ def main(argv: list[str] | None = None) -> int:
                               "render_seconds": rendering["seconds"]},
                   "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                               "load_average_1min": os.getloadavg()[0]},
-                  "phenomvs": run_phenomvs(capture, root / "phenomvs", args.marker_size)}
+                  "phenomvs": run_phenomvs(capture, root / args.name, args.marker_size,
+                                           parse_overrides(args.option), args.resume, args.start_stage)}
         if not args.skip_defaults:
             result["defaults"] = run_defaults(capture, root / "defaults")
         RESULTS.mkdir(exist_ok=True)
-        name = "reconstruct.json" if (args.photos, args.width) == (100, 1600) else \
-            f"reconstruct_{args.photos}x{args.width}.json"
+        name = "reconstruct" if (args.photos, args.width) == (100, 1600) else f"reconstruct_{args.photos}x{args.width}"
+        name += f"_{args.tag}.json" if args.tag else ".json"
         (RESULTS / name).write_text(json.dumps(result, indent=1, default=float))
         print(f"## Reconstruction: {args.photos} photos, {args.rings} ring(s), {args.width} px "
               f"(load average {result['machine']['load_average_1min']:.1f} on {os.cpu_count()} CPUs)\n")

@@ -96,3 +96,19 @@ def test_merge_and_trim():
     step = np.where(np.arange(20)[None, :] < 10, 1.0, 1.5).astype(np.float32).repeat(20, 0)
     trimmed = dense.trim_edges(step, radius=2)
     assert np.all(trimmed[:, 8:12] == 0) and np.all(trimmed[:, :7] == 1.0) and np.all(trimmed[:, 13:] == 1.5)
+
+
+def test_the_cylinder_inside_a_box_bounds_its_circle_and_narrows_the_search(plane_pair):
+    box = np.array([[-0.3, -0.3, -0.1], [0.3, 0.3, 0.5]])
+    points = dense.box_cylinder(box)
+    assert points.shape == (32, 3) and set(points[:, 2]) == {-0.1, 0.5}
+    radius = np.linalg.norm(points[:, :2], axis=1)
+    assert np.allclose(radius, 0.3 / np.cos(np.pi / 16))  # polygon round the circle, not inside it
+    assert np.all(np.abs(points[:, :2]) <= 0.3 / np.cos(np.pi / 16) + 1e-12)
+    views, _, _ = plane_pair
+    left, right = views
+    if (left.R @ right.centre + left.t)[0] < 0:
+        left, right = right, left
+    corners = dense.rectify(left, right, dense.box_corners(box))
+    cylinder = dense.rectify(left, right, points)
+    assert cylinder.num_disparities <= corners.num_disparities and cylinder.size[0] <= corners.size[0]

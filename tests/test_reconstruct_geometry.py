@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from phenomvs.reconstruct.matching import choose_matcher, exhaustive_pairs, ring_pairs
+from phenomvs.reconstruct.matching import choose_matcher, closure_pairs, exhaustive_pairs, ring_pairs
 from phenomvs.reconstruct.scale import fit_plane, gravity_frame, look_at_point, scale_from_sides, triangulate_rays
 from phenomvs.reconstruct.twin_check import umeyama
 
@@ -20,6 +20,16 @@ def test_ring_pairs_close_the_ring_and_join_the_rings():
     assert len(pairs) < len(exhaustive_pairs(upper + lower)) / 5
     assert choose_matcher(11) == "exhaustive" and choose_matcher(100) == "ring"
     assert choose_matcher(100, "exhaustive") == "exhaustive"
+
+
+def test_closure_pairs_join_each_rings_end_to_its_start():
+    upper = [f"upper/{i:03d}.jpg" for i in range(24)]
+    lower = [f"lower/{i:03d}.jpg" for i in range(24)]
+    pairs = closure_pairs([upper, lower], overlap=3)
+    assert ("upper/000.jpg", "upper/023.jpg") in pairs and ("upper/002.jpg", "upper/023.jpg") in pairs
+    assert ("upper/000.jpg", "upper/021.jpg") in pairs and ("upper/003.jpg", "upper/023.jpg") not in pairs
+    assert all(a.split("/")[0] == b.split("/")[0] for a, b in pairs)  # within a ring only
+    assert len(pairs) == 2 * (3 + 2 + 1) and set(pairs) <= set(ring_pairs([upper, lower], overlap=3))
 
 
 def test_triangulate_rays_and_look_at_point():

@@ -122,6 +122,23 @@ def test_options_are_checked():
     options = ReconstructOptions.from_dict({"marker_distance": [1, 2, 0.2], "working_size": 800})
     assert options.marker_distance == (1, 2, 0.2)
     assert ReconstructOptions.from_dict(json.loads(json.dumps(options.as_dict()))) == options
+    with pytest.raises(PhenoMVSError, match="feature_size"):
+        ReconstructOptions(feature_size=100)
+    with pytest.raises(PhenoMVSError, match="fusion_check_images"):
+        ReconstructOptions(fusion_check_images=0)
+    assert ReconstructOptions(mapper="auto").mapper == "auto"
+
+
+def test_auto_mapper_and_pool_size():
+    from phenomvs.reconstruct.dense import pool_size
+    from phenomvs.reconstruct.mapping import GLOBAL_MIN_PHOTOS, choose_mapper
+
+    assert choose_mapper(10**6, "incremental") == "incremental" and choose_mapper(3, "global") == "global"
+    if GLOBAL_MIN_PHOTOS is None:
+        assert choose_mapper(10**6) == "incremental"  # measured: the global mapper was nowhere faster
+    else:
+        assert choose_mapper(GLOBAL_MIN_PHOTOS - 1) == "incremental" and choose_mapper(GLOBAL_MIN_PHOTOS) == "global"
+    assert pool_size(4, 2) == 2 and pool_size(3, 100) == 3 and pool_size(-1, 1) == 1 and pool_size(-1, 100) >= 1
 
 
 def test_resume_needs_the_earlier_stages(tmp_path):

@@ -66,3 +66,39 @@ def test_traits_from_the_reconstructed_cloud(processed):
     assert (out / "plant.ply").exists()
     for name in ("plant_height", "plant_width", "plant_depth"):
         assert traits[name] == pytest.approx(truth[name], rel=0.05), name
+
+
+def _rerun(processed, tmp_path, start_stage: str, **changes):
+    """The fixture's reconstruction rerun from ``start_stage`` with ``changes`` (sparse only: ``dense='none'``),
+    on a copy of its folder, so the earlier stages' outputs are reused. Returns ``(summary, cameras accuracy)``."""
+    import shutil
+
+    from phenomvs.reconstruct import ReconstructOptions, reconstruct
+    from phenomvs.reconstruct.twin_check import camera_accuracy
+
+    capture, out = processed
+    work = tmp_path / "rerun"
+    shutil.copytree(out / "reconstruction", work)
+    floor_z = json.loads((capture / "cameras.json").read_text())["floor_z"]
+    options = ReconstructOptions(working_size=640, dense_size=640, marker_side=MARKER_SIDE, marker_height=floor_z,
+                                 dense="none", start_stage=start_stage, **changes)
+    result = reconstruct(capture / "images", work, options)
+    return result.report["summary"], camera_accuracy(result.cameras_path, capture / "cameras.json")
+
+
+def _assert_cameras_within_the_bars(summary: dict, cameras: dict) -> None:
+    assert summary["registered"] == 30 and cameras["matched"] == 30, summary["unregistered"]
+    assert cameras["max_error_over_radius"] < 0.01, cameras
+    assert summary["metric"] and summary["scale_source"] == "markers"
+    assert abs(cameras["scale"] - 1) < 0.01, cameras
+
+
+def test_global_mapper_registers_every_photo(processed, tmp_path):
+    summary, cameras = _rerun(processed, tmp_path, "mapping", mapper="global")
+    _assert_cameras_within_the_bars(summary, cameras)
+
+
+def test_sequential_matcher_registers_every_photo(processed, tmp_path):
+    summary, cameras = _rerun(processed, tmp_path, "matching", matcher="sequential")
+    assert summary["matcher"] == "sequential"
+    _assert_cameras_within_the_bars(summary, cameras)

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from phenomvs.cli.args import positive_int
+from phenomvs.reconstruct.options import ReconstructOptions  # light: pycolmap comes with the run
 
 
 def register(commands) -> None:
@@ -29,12 +30,13 @@ def register(commands) -> None:
 def _add_reconstruct_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("photos", type=Path, metavar="PHOTO_DIR", help="folder of photos (JPEG/PNG/TIFF)")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--working-size", type=int, default=1600, metavar="PX",
-                        help="longer side photos are reduced to (0 keeps them; default 1600)")
-    parser.add_argument("--dense-size", type=positive_int, default=1000, metavar="PX",
-                        help="longer side of the depth maps (default 1000)")
-    parser.add_argument("--max-features", type=positive_int, default=4096, metavar="N",
-                        help="SIFT features an image (default 4096)")
+    defaults = ReconstructOptions()
+    parser.add_argument("--working-size", type=int, default=defaults.working_size, metavar="PX",
+                        help=f"longer side photos are reduced to (0 keeps them; default {defaults.working_size})")
+    parser.add_argument("--dense-size", type=positive_int, default=defaults.dense_size, metavar="PX",
+                        help=f"longer side of the depth maps (default {defaults.dense_size})")
+    parser.add_argument("--max-features", type=positive_int, default=defaults.max_features, metavar="N",
+                        help=f"SIFT features an image (default {defaults.max_features})")
     parser.add_argument("--matcher", choices=("auto", "exhaustive", "ring", "sequential"), default="auto",
                         help="pairs to match: auto (exhaustive up to 25 photos, else ring), exhaustive, ring "
                              "(neighbours in each subfolder's ring, closed, and across rings), sequential")
@@ -58,7 +60,6 @@ def _add_reconstruct_arguments(parser: argparse.ArgumentParser) -> None:
 
 def options_from_args(args: argparse.Namespace):
     from phenomvs.errors import PhenoMVSError
-    from phenomvs.reconstruct import ReconstructOptions
 
     distance = None
     if args.marker_distance:

@@ -29,6 +29,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from phenomvs.errors import PhenoMVSError
+from phenomvs.reconstruct.options import ReconstructOptions as CoreReconstructOptions  # light: no pycolmap
 
 #: Every stage a job may run, in pipeline order.
 JOB_STAGES = ("reconstruct", "traits", "fruit")
@@ -51,9 +52,10 @@ class _Options(BaseModel):
 class ReconstructOptions(_Options):
     """The options of :class:`phenomvs.reconstruct.ReconstructOptions` a job may set (lengths in mm here)."""
 
-    working_size: int = Field(1600, ge=0, le=8000, description="longer image side the photos are scaled to (px; "
+    working_size: int = Field(CoreReconstructOptions.working_size, ge=0, le=8000, description="longer image side the photos are scaled to (px; "
                                                                "0 keeps the size)")
-    dense_size: int = Field(1000, ge=200, le=8000, description="longer side of the depth maps (px)")
+    dense_size: int = Field(CoreReconstructOptions.dense_size, ge=200, le=8000,
+                            description="longer side of the depth maps (px)")
     matcher: Literal["auto", "exhaustive", "ring", "sequential"] = Field(
         "auto", description="auto: exhaustive for small sets, else neighbours in each ring with loop closure")
     mapper: Literal["incremental", "global"] = "incremental"
@@ -78,11 +80,10 @@ class ReconstructOptions(_Options):
 
     def core(self):
         """These options as :class:`phenomvs.reconstruct.ReconstructOptions` (metres)."""
-        from phenomvs.reconstruct import ReconstructOptions as CoreOptions
-
-        return CoreOptions(working_size=self.working_size, dense_size=self.dense_size, matcher=self.matcher,
-                           mapper=self.mapper, dense=self.dense, marker_side=self.marker_size_mm / 1000,
-                           marker_height=self.marker_height_mm / 1000, scale_factor=self.scale_factor)
+        return CoreReconstructOptions(working_size=self.working_size, dense_size=self.dense_size,
+                                      matcher=self.matcher, mapper=self.mapper, dense=self.dense,
+                                      marker_side=self.marker_size_mm / 1000,
+                                      marker_height=self.marker_height_mm / 1000, scale_factor=self.scale_factor)
 
 
 def rig_from_options(value: dict):

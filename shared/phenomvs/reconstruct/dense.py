@@ -14,8 +14,8 @@ With CUDA, COLMAP's own PatchMatch writes those maps instead (:func:`patch_match
 from __future__ import annotations
 
 import shutil
-import warnings
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -105,15 +105,34 @@ def box_corners(box: np.ndarray) -> np.ndarray:
     return np.array([[box[i, 0], box[j, 1], box[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
 
 
+def box_cylinder(box: np.ndarray, sides: int = 16) -> np.ndarray:
+    """Points (2 * sides, 3) bounding the vertical cylinder inscribed in ``box``: the corners of the
+    ``sides``-gons circumscribing its top and bottom circles.
+
+    :func:`region_of_interest` bounds the subject by a radius round the z axis, so the cylinder, not
+    the box, is what must be matched: seen from the ring, the box's corners lie up to 0.41 x its
+    radius nearer than the cylinder, and the near top corners of a ring looking down reach the
+    cameras, which more than doubles the disparity range SGBM has to search (its cost grows with it).
+    Under 50 points, so :func:`rectify` treats them as exact bounds.
+    """
+    centre = 0.5 * (box[0, :2] + box[1, :2])
+    radius = 0.5 * float(np.min(box[1, :2] - box[0, :2])) / np.cos(np.pi / sides)
+    angle = 2 * np.pi * np.arange(sides) / sides
+    ring = centre + radius * np.column_stack([np.cos(angle), np.sin(angle)])
+    return np.vstack([np.column_stack([ring, np.full(sides, box[k, 2])]) for k in (0, 1)])
+
+
 def stereo_pairs(reconstruction, neighbours: int = 2, min_angle: float = 3.0, max_angle: float = 40.0,
-                 max_tilt: float = 30.0, box: np.ndarray | None = None) -> list[tuple[int, int, np.ndarray]]:
+                 max_tilt: float = 30.0, box: np.ndarray | None = None,
+                 cylinder: bool = False) -> list[tuple[int, int, np.ndarray]]:
     """Unordered pairs ``(id_a, id_b, points)``: each image's ``neighbours`` best partners.
 
     Partners share sparse points and see them ``min_angle``-``max_angle`` degrees apart (median
     triangulation angle), with optical axes within ``max_tilt`` degrees of the rectified view (a
     baseline far from square to the views stretches the rectified images); the best share the
     most points. ``points``: what the pair must cover, (N, 3) world: the corners of ``box`` when
-    given, else the shared sparse points.
+    given (with ``cylinder``, the vertical cylinder inscribed in it: :func:`box_cylinder`), else the
+    shared sparse points.
     """
     tracks: dict[tuple[int, int], list[int]] = {}
     points = reconstruction.points3D
@@ -150,8 +169,8 @@ def stereo_pairs(reconstruction, neighbours: int = 2, min_angle: float = 3.0, ma
         for _, pair in sorted(scored, reverse=True)[:neighbours]:
             chosen.add(pair)
     if box is not None:
-        corners = box_corners(box)
-        return [(a, b, corners) for a, b in sorted(chosen)]
+        bounds = box_cylinder(box) if cylinder else box_corners(box)
+        return [(a, b, bounds) for a, b in sorted(chosen)]
     return [(a, b, np.array([points[p].xyz for p in tracks[(a, b)]])) for a, b in sorted(chosen)]
 
 
@@ -332,15 +351,24 @@ def trim_edges(depth: np.ndarray, relative_jump: float = 0.03, radius: int = 1) 
 
 def merge_depths(depths: list[np.ndarray], agreement: float = 0.01) -> np.ndarray:
     """One depth map from several (0 = none): the mean of the estimates within ``agreement`` of their
-    median; pixels with a single estimate keep it (fusion checks it against the other images)."""
+    median; pixels with a single estimate keep it (fusion checks it against the other images).
+
+    The median is taken by sorting the few estimates of each pixel rather than with ``np.nanmedian``,
+    whose all-NaN warnings would need ``warnings.catch_warnings``, which is not thread-safe (the views
+    are written by a thread pool).
+    """
     stack = np.stack(depths).astype(np.float32)
-    stack[stack <= 0] = np.nan
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # pixels without any estimate: all-NaN slices
-        median = np.nanmedian(stack, axis=0)
-        close = np.abs(stack - median) <= agreement * median
-        merged = np.nanmean(np.where(close, stack, np.nan), axis=0)
-    return np.nan_to_num(merged, nan=0.0).astype(np.float32)
+    valid = stack > 0
+    count = valid.sum(axis=0)
+    ordered = np.sort(np.where(valid, stack, np.inf), axis=0)  # estimates first, then the missing (inf)
+    last = len(depths) - 1
+    lower = np.take_along_axis(ordered, np.clip((count - 1) // 2, 0, last)[None], axis=0)[0]
+    upper = np.take_along_axis(ordered, np.clip(count // 2, 0, last)[None], axis=0)[0]
+    median = np.where(count > 0, 0.5 * (lower + upper), 0).astype(np.float32)
+    close = valid & (np.abs(stack - median) <= agreement * median)
+    n = close.sum(axis=0)
+    total = np.where(close, stack, 0).sum(axis=0)
+    return np.where(n > 0, total / np.maximum(n, 1), 0).astype(np.float32)
 
 
 def normals_from_depth(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -388,14 +416,16 @@ def sgbm_depth_maps(dense_dir: Path, neighbours: int = 2, box: np.ndarray | None
                     should_cancel: Callable[[], bool] | None = None,
                     depth_filter: Callable[[str, np.ndarray], np.ndarray] | None = None,
                     max_angle: float = 40.0, max_tilt: float = 30.0, max_disparities: int = 320,
-                    trim: bool = True) -> dict:
+                    trim: bool = True, workers: int = -1, cylinder: bool = False) -> dict:
     """Depth and normal maps of every undistorted image in ``dense_dir`` by rectified SGBM pairs.
 
     ``depth_filter(name, depth)`` (optional) returns the merged (H, W) depth map of image ``name``
     with the depths it rejects set to 0 (a known volume the subject lies in, e.g. a visual hull);
     ``max_angle``, ``max_tilt``: the widest pair and the largest tilt (degrees) :func:`stereo_pairs` accepts;
     ``max_disparities``: the widest SGBM search (px, memory grows with it) :func:`rectify` may choose;
-    ``trim``: apply :func:`trim_edges` to each pair's depths (off where ``depth_filter`` bounds them).
+    ``trim``: apply :func:`trim_edges` to each pair's depths (off where ``depth_filter`` bounds them);
+    ``workers``: pairs matched at once (-1: one a core); ``cylinder``: ``box`` bounds the subject by a
+    radius round the z axis (:func:`region_of_interest`'s), so the pairs search the cylinder inside it.
     Returns stats: pairs, images with depth, mean valid fraction of the depth maps.
     """
     import pycolmap
@@ -403,62 +433,109 @@ def sgbm_depth_maps(dense_dir: Path, neighbours: int = 2, box: np.ndarray | None
     dense_dir = Path(dense_dir)
     reconstruction = pycolmap.Reconstruction(str(dense_dir / "sparse"))
     views = views_of(reconstruction)
-    pairs = stereo_pairs(reconstruction, neighbours, max_angle=max_angle, max_tilt=max_tilt, box=box)
+    pairs = stereo_pairs(reconstruction, neighbours, max_angle=max_angle, max_tilt=max_tilt, box=box,
+                         cylinder=cylinder)
     if not pairs:
         raise PhenoMVSError("no stereo pairs: neighbouring photos share too few points or are too far apart "
                             "(take photos 5-15 degrees apart)")
-    images: dict[int, np.ndarray] = {}
-
-    def image(image_id: int) -> np.ndarray:
-        if image_id not in images:
-            path = dense_dir / "images" / views[image_id].name
-            images[image_id] = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
-        return images[image_id]
-
     per_view: dict[int, list[np.ndarray]] = {}
-    for k, (a, b, points) in enumerate(pairs):
-        if should_cancel is not None and should_cancel():
-            from phenomvs.reconstruct.progress import Cancelled
-            raise Cancelled("reconstruction cancelled")
-        # The left image is the one whose partner lies to its right (positive disparities).
-        va, vb = views[a], views[b]
-        if (va.R @ vb.centre + va.t)[0] < 0:
-            va, vb = vb, va
-        rect = rectify(va, vb, points, max_disparities)
-        if rect is not None:
-            dl, dr = match_pair(image(va.image_id), image(vb.image_id), rect)
-            edges = trim_edges if trim else (lambda depth: depth)
-            per_view.setdefault(va.image_id, []).append(edges(depth_in_view(va, dl, rect, 1)))
-            per_view.setdefault(vb.image_id, []).append(edges(depth_in_view(vb, dr, rect, 2)))
-        if progress is not None:
-            progress((k + 1) / len(pairs))
-    depth_dir = dense_dir / "stereo" / "depth_maps"
-    normal_dir = dense_dir / "stereo" / "normal_maps"
-    fractions = []
-    written = []
-    for image_id, depths in per_view.items():
-        view = views[image_id]
-        depth = merge_depths(depths)
-        if depth_filter is not None:
-            depth = depth_filter(view.name, depth)
-        valid = depth > 0
-        if valid.sum() < 100:
-            continue
-        normals = normals_from_depth(depth, view.K)
-        depth[np.all(normals == 0, axis=-1)] = 0
-        fractions.append(float((depth > 0).mean()))
-        target = depth_dir / f"{view.name}.geometric.bin"
-        target.parent.mkdir(parents=True, exist_ok=True)
-        (normal_dir / view.name).parent.mkdir(parents=True, exist_ok=True)
-        d = depth[depth > 0]
-        pycolmap.DepthMap.from_array(depth, float(d.min()), float(d.max())).write(str(target))
-        write_normal_map(normal_dir / f"{view.name}.geometric.bin", normals)
-        written.append(view.name)
+    for result in _map_pairs(dense_dir / "images", views, pairs, max_disparities, trim, workers, progress,
+                             should_cancel):
+        for image_id, depth in result:
+            per_view.setdefault(image_id, []).append(depth)
+    stereo = dense_dir / "stereo"
+    with ThreadPoolExecutor(max_workers=pool_size(workers, len(per_view))) as pool:
+        by_view = dict(zip(per_view, pool.map(
+            lambda item: write_view_maps(stereo, views[item[0]], item[1], depth_filter), per_view.items())))
+    written = [views[i].name for i, fraction in by_view.items() if fraction is not None]
+    fractions = [f for f in by_view.values() if f is not None]
     if not written:
         raise PhenoMVSError("dense matching found no depth (textureless or blurred photos?)")
     (dense_dir / "stereo" / "fusion.cfg").write_text("".join(f"{name}\n" for name in sorted(written)))
     return {"method": "sgbm", "pairs": len(pairs), "images_with_depth": len(written),
             "mean_valid_fraction": float(np.mean(fractions))}
+
+
+def write_view_maps(stereo_dir: Path, view: View, depths: list[np.ndarray],
+                    depth_filter: Callable[[str, np.ndarray], np.ndarray] | None = None) -> float | None:
+    """Merge one view's depth maps, give them normals and write both as fusion reads them
+    (``stereo_dir/{depth,normal}_maps/NAME.geometric.bin``); returns the valid fraction, or None when
+    fewer than 100 pixels have a depth (nothing written)."""
+    import pycolmap
+
+    depth = merge_depths(depths)
+    if depth_filter is not None:
+        depth = depth_filter(view.name, depth)
+    if (depth > 0).sum() < 100:
+        return None
+    normals = normals_from_depth(depth, view.K)
+    depth[np.all(normals == 0, axis=-1)] = 0
+    target = stereo_dir / "depth_maps" / f"{view.name}.geometric.bin"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    normal_target = stereo_dir / "normal_maps" / f"{view.name}.geometric.bin"
+    normal_target.parent.mkdir(parents=True, exist_ok=True)
+    d = depth[depth > 0]
+    pycolmap.DepthMap.from_array(depth, float(d.min()), float(d.max())).write(str(target))
+    write_normal_map(normal_target, normals)
+    return float((depth > 0).mean())
+
+
+def pair_depths(image_dir: Path, va: View, vb: View, points: np.ndarray, max_disparities: int = 320,
+                trim: bool = True) -> list[tuple[int, np.ndarray]]:
+    """Depth maps (each in its own view's pixels, 0 = none) that one rectified SGBM pair gives its two
+    views: ``[(image_id, depth), ...]``, empty when the pair cannot be rectified."""
+    # The left image is the one whose partner lies to its right (positive disparities).
+    if (va.R @ vb.centre + va.t)[0] < 0:
+        va, vb = vb, va
+    rect = rectify(va, vb, points, max_disparities)
+    if rect is None:
+        return []
+    flags = cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION
+    left, right = (cv2.imread(str(Path(image_dir) / v.name), flags) for v in (va, vb))
+    dl, dr = match_pair(left, right, rect)
+    edges = trim_edges if trim else (lambda depth: depth)
+    return [(va.image_id, edges(depth_in_view(va, dl, rect, 1))), (vb.image_id, edges(depth_in_view(vb, dr, rect, 2)))]
+
+
+def pool_size(workers: int, tasks: int) -> int:
+    """Threads for ``tasks`` pairs: ``workers`` (-1: the cores this process may use), at most one a task."""
+    import os
+
+    if workers < 0:
+        workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(workers, tasks))
+
+
+def _map_pairs(image_dir: Path, views: dict[int, View], pairs: list, max_disparities: int, trim: bool,
+               workers: int, progress: Callable[[float], None] | None,
+               should_cancel: Callable[[], bool] | None):
+    """:func:`pair_depths` of every pair, in pair order, ``pool_size`` pairs at a time.
+
+    Threads rather than processes: OpenCV and NumPy release the GIL in the heavy calls (SGBM, warps,
+    remaps, array arithmetic), and a service worker (Celery's daemonic pool) may not start child
+    processes. Each thread runs OpenCV single-threaded (restored afterwards), so the threads do not
+    oversubscribe the cores; the NumPy steps between OpenCV calls, serial before, now overlap.
+    """
+    from phenomvs.reconstruct.progress import Cancelled
+
+    n = pool_size(workers, len(pairs))
+    previous = cv2.getNumThreads()
+    if n > 1:
+        cv2.setNumThreads(1)
+    try:
+        with ThreadPoolExecutor(max_workers=n) as pool:
+            futures = [pool.submit(pair_depths, image_dir, views[a], views[b], points, max_disparities, trim)
+                       for a, b, points in pairs]
+            for k, future in enumerate(futures):
+                if should_cancel is not None and should_cancel():
+                    for f in futures:
+                        f.cancel()
+                    raise Cancelled("reconstruction cancelled")
+                yield future.result()
+                if progress is not None:
+                    progress((k + 1) / len(pairs))
+    finally:
+        cv2.setNumThreads(previous)
 
 
 def patch_match(dense_dir: Path) -> dict:

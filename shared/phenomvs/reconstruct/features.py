@@ -22,8 +22,11 @@ def extraction_options(max_features: int, max_image_size: int, num_threads: int 
 
 
 def extract(intake: IntakeResult, database_path: Path, max_features: int = 4096, num_threads: int = -1,
-            cancellation_token=None) -> dict:
+            cancellation_token=None, feature_size: int = 0) -> dict:
     """Write keypoints and descriptors of every intake photo into a new database at ``database_path``.
+
+    ``feature_size``: longer side (px) SIFT runs at, when smaller than the photos (0: their size);
+    COLMAP scales the keypoints back to the photos' pixels, so the later stages do not change.
 
     Photos sharing ``camera_key`` share one SIMPLE_RADIAL camera whose focal length starts at the
     EXIF prior. Returns ``{"cameras": n, "keypoints": total, "images_without_features": [...]}``.
@@ -38,7 +41,8 @@ def extract(intake: IntakeResult, database_path: Path, max_features: int = 4096,
     for photo in intake.photos:
         by_camera.setdefault(photo.camera_key, []).append(photo)
     largest = max(max(p.width, p.height) for p in intake.photos)
-    options = extraction_options(max_features, largest, num_threads)
+    size = min(largest, feature_size) if feature_size > 0 else largest
+    options = extraction_options(max_features, size, num_threads)
     for photos in by_camera.values():
         first = photos[0]
         reader = pycolmap.ImageReaderOptions()

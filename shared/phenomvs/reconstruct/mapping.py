@@ -9,6 +9,25 @@ import numpy as np
 
 from phenomvs.errors import PhenoMVSError
 
+#: ``auto`` maps captures of at least this many photos with the global mapper (None: never; see
+#: :func:`choose_mapper`).
+GLOBAL_MIN_PHOTOS: int | None = None
+
+
+def choose_mapper(n_photos: int, mapper: str = "auto") -> str:
+    """``auto``: the incremental mapper, or the global one (GLOMAP) from ``GLOBAL_MIN_PHOTOS`` photos.
+
+    The global mapper was not faster on any capture measured (2 cores, the same matches, alternating
+    runs): 30 photos at 640 px, 9-15 s against incremental 4.5-6.4 s; 100 photos at 1600 px (ring
+    pairs, 2048 features), 57.4 and 57.2 s (85 CPU s) against 57.0 and 57.9 s (76 CPU s). It was as
+    good: every photo registered, camera centres within 0.21 % / 0.056 % of the ring radius against
+    0.24 % / 0.071 %. So ``auto`` stays incremental, which also stops on cancellation (the global
+    mapper takes no cancellation token); set ``GLOBAL_MIN_PHOTOS`` where larger captures show it faster.
+    """
+    if mapper != "auto":
+        return mapper
+    return "global" if GLOBAL_MIN_PHOTOS is not None and n_photos >= GLOBAL_MIN_PHOTOS else "incremental"
+
 
 def map_sparse(database_path: Path, image_dir: Path, out_dir: Path, n_photos: int, mapper: str = "incremental",
                num_threads: int = -1, seed: int = 0, cancellation_token=None):
@@ -26,6 +45,7 @@ def map_sparse(database_path: Path, image_dir: Path, out_dir: Path, n_photos: in
     (out_dir / "mapper").mkdir(parents=True)
     if seed is not None:
         pycolmap.set_random_seed(seed)
+    mapper = choose_mapper(n_photos, mapper)
     if mapper == "global":
         options = pycolmap.GlobalPipelineOptions()
         options.num_threads = num_threads
@@ -51,7 +71,7 @@ def map_sparse(database_path: Path, image_dir: Path, out_dir: Path, n_photos: in
     model_dir.mkdir()
     best.write_binary(str(model_dir))
     shutil.rmtree(out_dir / "mapper")
-    return best, model_stats(best, n_photos, len(models))
+    return best, model_stats(best, n_photos, len(models)) | {"mapper": mapper}
 
 
 def model_stats(reconstruction, n_photos: int, n_models: int = 1) -> dict:

@@ -43,6 +43,26 @@ def ring_pairs(groups: list[list[str]], overlap: int = 6, cross: int = 2) -> lis
     return sorted(pairs)
 
 
+def closure_pairs(groups: list[list[str]], overlap: int = 6) -> list[tuple[str, str]]:
+    """The pairs that close each ring: photo i with the photos up to ``k`` after it that lie past the
+    ring's end (``(i + j) mod n`` wraps round), ``k`` as in :func:`ring_pairs`. Sorted, no duplicates.
+
+    COLMAP's sequential pairing follows the name order only (its loop detection needs a vocabulary
+    tree, a download), so a ring's last photos never meet its first: on the 30-photo twin the rings
+    stayed open and the camera centres drifted 2.8 % of the ring radius.
+    """
+    pairs: set[tuple[str, str]] = set()
+    for ring in groups:
+        n = len(ring)
+        reach = max(2, min(overlap, round(n / 6), n - 1))
+        for i in range(max(0, n - reach), n):
+            for j in range(1, reach + 1):
+                if i + j >= n and ring[i] != ring[(i + j) % n]:
+                    a, b = ring[i], ring[(i + j) % n]
+                    pairs.add((a, b) if a < b else (b, a))
+    return sorted(pairs)
+
+
 def exhaustive_pairs(names: list[str]) -> list[tuple[str, str]]:
     names = sorted(names)
     return [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
@@ -59,7 +79,8 @@ def match(intake: IntakeResult, database_path: Path, work_dir: Path, matcher: st
           exhaustive_max: int = 25, overlap: int = 6, num_threads: int = -1, cancellation_token=None) -> dict:
     """Match the database's features over the chosen pairs; verified pairs go into the database.
 
-    Returns ``{"matcher": name, "pairs": n pairs matched, "verified_pairs": n}``.
+    Returns ``{"matcher": name, "pairs": n pairs matched (-1: COLMAP's sequential pairing chose them),
+    "verified_pairs": n}``, and for ``sequential`` the ``closure_pairs`` added to close the rings.
     """
     import pycolmap
 
@@ -70,23 +91,27 @@ def match(intake: IntakeResult, database_path: Path, work_dir: Path, matcher: st
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = num_threads
     device = pycolmap.Device.cpu
+    groups = [[p.name for p in group] for group in intake.groups().values()]
     if chosen == "sequential":
         pairing = pycolmap.SequentialPairingOptions(overlap=overlap * 2, quadratic_overlap=True)
         pycolmap.match_sequential(database_path, matching_options=matching, pairing_options=pairing,
                                   device=device, cancellation_token=cancellation_token)
-        n_pairs = -1
+        pairs = closure_pairs(groups, overlap)  # then close the rings, which name order cannot
+    elif chosen == "exhaustive":
+        pairs = exhaustive_pairs(names)
     else:
-        if chosen == "exhaustive":
-            pairs = exhaustive_pairs(names)
-        else:
-            pairs = ring_pairs([[p.name for p in group] for group in intake.groups().values()], overlap)
+        pairs = ring_pairs(groups, overlap)
+    n_pairs = -1 if chosen == "sequential" else len(pairs)
+    if pairs:
         pair_file = work_dir / "pairs.txt"
         pair_file.write_text("".join(f"{a} {b}\n" for a, b in pairs))
         pairing = pycolmap.ImportedPairingOptions()
         pairing.match_list_path = str(pair_file)
         pycolmap.match_image_pairs(database_path, matching_options=matching, pairing_options=pairing,
                                    device=device, cancellation_token=cancellation_token)
-        n_pairs = len(pairs)
     with pycolmap.Database.open(database_path) as db:
         verified = db.num_verified_image_pairs()
-    return {"matcher": chosen, "pairs": n_pairs, "verified_pairs": int(verified)}
+    stats = {"matcher": chosen, "pairs": n_pairs, "verified_pairs": int(verified)}
+    if chosen == "sequential":
+        stats["closure_pairs"] = len(pairs)
+    return stats

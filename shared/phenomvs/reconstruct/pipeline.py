@@ -92,7 +92,7 @@ def stage_features(ctx: _Context) -> dict:
     from phenomvs.reconstruct.features import extract
 
     return extract(ctx.intake_result(), ctx.out_dir / "features" / "database.db", ctx.options.max_features,
-                   ctx.options.num_threads, ctx.token)
+                   ctx.options.num_threads, ctx.token, ctx.options.feature_size)
 
 
 def stage_matching(ctx: _Context) -> dict:
@@ -197,7 +197,8 @@ def stage_dense(ctx: _Context) -> dict:
         stats = patch_match(dense_dir)
     else:
         neighbours = ctx.options.dense_neighbours or (4 if len(ctx.intake_result().photos) <= 40 else 2)
-        stats = sgbm_depth_maps(dense_dir, neighbours, box=box,
+        # The box is a radius round the ring's axis: the pairs search the cylinder inside it.
+        stats = sgbm_depth_maps(dense_dir, neighbours, box=box, cylinder=True, workers=ctx.options.num_threads,
                                 progress=lambda f: ctx.progress("dense", f), should_cancel=ctx.watch.should_cancel)
     stats["region_of_interest"] = None if box is None else box.tolist()
     return stats
@@ -215,7 +216,8 @@ def stage_fusion(ctx: _Context) -> dict:
         roi = dense_dir / "roi.json"
         box = json.loads(roi.read_text()) if roi.exists() else None
         cloud = fuse(dense_dir, ctx.options.fusion_normal_error, ctx.options.fusion_min_pixels,
-                     ctx.options.num_threads, box, ctx.options.fusion_reprojection_error)
+                     ctx.options.num_threads, box, ctx.options.fusion_reprojection_error,
+                     ctx.options.fusion_check_images)
         (dense_dir / "fused.ply").unlink(missing_ok=True)
     write_cloud(target, cloud)
     lo, hi = cloud.points.min(axis=0), cloud.points.max(axis=0)
