@@ -18,7 +18,7 @@ from phenomvs.store.series import SeriesQuery, series_json
 MOMENTS = [datetime(2026, 5, 15, 9, tzinfo=timezone.utc),
            datetime(2026, 5, 1, 9, 30, tzinfo=timezone.utc),
            datetime(2026, 5, 8, 9, 0, 0, 250_000, tzinfo=timezone.utc)]
-TEXTS = {0: "2026-05-15T09:00:00Z", 1: "2026-05-01T09:30:00Z", 2: "2026-05-08T09:00:00.250000Z"}
+TEXTS = {0: "2026-05-15T09:00:00Z", 1: "2026-05-01T09:30:00Z", 2: "2026-05-08T09:00:00.25Z"}
 IN_TIME = [1, 2, 0]  # MOMENTS' indices in time order
 
 

@@ -19,7 +19,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from datetime import datetime
 
-from sqlalchemy import ColumnElement, Text, case, cast, func, select
+from sqlalchemy import ARRAY, ColumnElement, Text, cast, func, literal, select
 from sqlalchemy.dialects.postgresql import aggregate_order_by, array_agg
 from sqlalchemy.orm import Session
 
@@ -127,21 +127,24 @@ def series_json(session: Session, query: SeriesQuery, max_rows: int = MAX_ROWS) 
 
 
 def _postgres_series(session: Session, query: SeriesQuery, max_rows: int) -> list[str]:
-    """Each series as a JSON text, built by PostgreSQL (see the module's docstring)."""
+    """Each series as a JSON text, built by PostgreSQL (see the module's docstring).
+
+    The texts are put together with ``format`` rather than ``json_build_object``: the JSON functions cost
+    twice as much per point, and only the strings (plant code, trait, unit) need JSON's escaping. Numbers
+    are PostgreSQL's own output (shortest exact digits, as Python's ``repr``); times are ``to_json`` of the
+    UTC time (ISO 8601, fraction only when there is one, trailing zeros dropped, as :func:`iso_utc`).
+    """
     o = Observation.__table__.c
-    utc = func.timezone("UTC", o.captured_at)
-    microseconds = func.to_char(utc, "US")
-    # As iso_utc: microseconds only when there are some, all six digits then.
-    captured_at = func.to_char(utc, 'YYYY-MM-DD"T"HH24:MI:SS') + case(
-        (microseconds == "000000", "Z"), else_="." + microseconds + "Z")
     in_time = (o.captured_at, o.id)
-    point = func.json_build_object("captured_at", captured_at, "value", o.value,
-                                   "capture_id", o.capture_id, "job_id", o.job_id)
-    document = func.json_build_object(
-        "plant_id", o.plant_id, "plant_code", Plant.code, "trait", o.trait, "element", o.element,
-        "unit", array_agg(aggregate_order_by(o.unit, *in_time))[1],  # the first point's, as group_series
-        "points", func.json_agg(aggregate_order_by(point, *in_time)))
-    statement = (select(cast(document, Text), func.count()).select_from(Observation.__table__)
+    as_json = func.to_json  # a string's JSON text, quotes and escapes included
+    utc = func.to_json(func.timezone("UTC", o.captured_at)).op("#>>", return_type=Text)(literal([], ARRAY(Text)))
+    point = func.format('{"captured_at":"%sZ","value":%s,"capture_id":%s,"job_id":%s}', utc, o.value, o.capture_id,
+                        func.coalesce(cast(o.job_id, Text), "null"))
+    unit = array_agg(aggregate_order_by(o.unit, *in_time))[1]  # the first point's, as group_series
+    document = func.format('{"plant_id":%s,"plant_code":%s,"trait":%s,"element":%s,"unit":%s,"points":[%s]}',
+                           o.plant_id, as_json(Plant.code), as_json(o.trait), o.element, as_json(unit),
+                           func.string_agg(point, aggregate_order_by(literal(","), *in_time)))
+    statement = (select(document, func.count()).select_from(Observation.__table__)
                  .join(Plant, Plant.id == o.plant_id).where(*_conditions(query))
                  .group_by(o.plant_id, Plant.code, o.trait, o.element)
                  .order_by(o.plant_id, o.trait, o.element))

@@ -15,6 +15,10 @@ def as_utc(value: datetime | None) -> datetime | None:
 
 
 def iso_utc(moment: datetime) -> str:
-    """``moment`` in ISO 8601 UTC with a ``Z``, as the API writes times: ``2026-03-01T09:00:00Z`` (with
-    microseconds, all six digits, only when there are some)."""
-    return as_utc(moment).isoformat().replace("+00:00", "Z")
+    """``moment`` in ISO 8601 UTC with a ``Z``, as the API writes times: ``2026-03-01T09:00:00Z``, with a
+    fraction of a second only when there is one, its trailing zeros dropped (``09:00:00.25Z``), as
+    PostgreSQL's JSON writes times (the time series are built by the database there)."""
+    text = as_utc(moment).replace(tzinfo=None).isoformat()
+    if "." in text:
+        text = text.rstrip("0")
+    return text + "Z"
