@@ -368,6 +368,19 @@ def _pedicle_base(params: FruitParams) -> np.ndarray:
     return np.array([0.0, 0.0, float(z[0])])
 
 
+def calyx_mask(params: FruitParams, vertices: np.ndarray, pole: np.ndarray) -> np.ndarray:
+    """(V,) bool: body vertices (V, 3) (fruit frame, m) under the calyx's sepals, a star round ``pole`` (3,)."""
+    if params.sepals <= 0:
+        return np.zeros(len(vertices), dtype=bool)
+    rel = vertices - pole
+    reach = np.hypot(rel[:, 0], rel[:, 1])
+    angle = np.arctan2(rel[:, 1], rel[:, 0])
+    sector = np.mod(angle * params.sepals / (2 * np.pi), 1.0) - 0.5  # -0.5..0.5 across a sepal
+    length = params.sepal_length * 0.5 * params.transverse
+    width = 0.45 * (1.0 - reach / length)  # sepals taper towards their tips
+    return (vertices[:, 2] > 0) & (reach < length) & (np.abs(sector) < width)
+
+
 def _sample_surface(params: FruitParams, mesh: TriangleMesh, count: int, rng: np.random.Generator) -> dict:
     """Area-uniform points of body (with calyx) and pedicle in the fruit frame: points, normals, parts."""
     areas = mesh.triangle_areas()
@@ -387,14 +400,8 @@ def _sample_surface(params: FruitParams, mesh: TriangleMesh, count: int, rng: np
     offset = _mesh_offset(params)
     top = _pedicle_base(params) - [0, 0, offset]
     # Calyx: star-shaped sepals lying on the shoulder, a fraction of a millimetre proud of it.
-    if params.sepals > 0:
-        rel = points - top
-        reach = np.hypot(rel[:, 0], rel[:, 1])
-        angle = np.arctan2(rel[:, 1], rel[:, 0])
-        sector = np.mod(angle * params.sepals / (2 * np.pi), 1.0) - 0.5  # -0.5..0.5 across a sepal
-        length = params.sepal_length * 0.5 * params.transverse
-        width = 0.45 * (1.0 - reach / length)  # sepals taper towards their tips
-        calyx = (points[:, 2] > 0) & (reach < length) & (np.abs(sector) < width)
+    calyx = calyx_mask(params, points, top)
+    if calyx.any():
         points[calyx] += normals[calyx] * 0.0004
         parts[calyx] = PART_CALYX
     if n_pedicle > 0:

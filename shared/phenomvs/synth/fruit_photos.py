@@ -39,7 +39,7 @@ from phenomvs.cloud.mesh import TriangleMesh
 from phenomvs.errors import PhenoMVSError
 from phenomvs.labels import Organ
 from phenomvs.synth.colors import PEDUNCLE, fruit_color, texture
-from phenomvs.synth.fruit import FruitParams, fruit_body_mesh, fruit_truth
+from phenomvs.synth.fruit import FruitParams, calyx_mask, fruit_body_mesh, fruit_truth
 from phenomvs.synth.photos import CaptureSpec, look_at, render_capture
 
 #: The poses, in capture order: pedicle up, then pedicle to the front.
@@ -145,19 +145,6 @@ def skin_colors(params: FruitParams, vertices: np.ndarray, rng: np.random.Genera
     calyx = calyx_mask(params, vertices, vertices[0])
     colors[calyx] = CALYX_GREEN[None, :] * (1.0 + 0.5 * grain[calyx, None])
     return np.clip(colors, 0.0, 1.0).astype(np.float32)
-
-
-def calyx_mask(params: FruitParams, vertices: np.ndarray, pole: np.ndarray) -> np.ndarray:
-    """(V,) bool: body vertices (V, 3) (fruit frame, m) under the calyx's sepals, a star round ``pole`` (3,)."""
-    if params.sepals <= 0:
-        return np.zeros(len(vertices), dtype=bool)
-    rel = vertices - pole
-    reach = np.hypot(rel[:, 0], rel[:, 1])
-    angle = np.arctan2(rel[:, 1], rel[:, 0])
-    sector = np.mod(angle * params.sepals / (2 * np.pi), 1.0) - 0.5  # -0.5..0.5 across a sepal
-    length = params.sepal_length * 0.5 * params.transverse
-    width = 0.45 * (1.0 - reach / length)  # sepals taper towards their tips
-    return (vertices[:, 2] > 0) & (reach < length) & (np.abs(sector) < width)
 
 
 def pedicle_mesh(params: FruitParams, body: TriangleMesh, segments: int = 16) -> TriangleMesh | None:
