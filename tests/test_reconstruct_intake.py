@@ -179,3 +179,19 @@ def test_the_cancel_watch_raises_only_once_cancelation_is_asked_for():
     asked["stop"] = True
     with pytest.raises(Cancelled):
         CancelWatch(lambda: asked["stop"]).check()
+
+
+def test_dense_method_follows_the_build_of_pycolmap():
+    """``auto`` is COLMAP's PatchMatch on a CUDA build and semi-global matching elsewhere; PatchMatch asked
+    for on a CPU build is refused with what to use instead (its run itself needs a GPU machine)."""
+    import pycolmap
+
+    from phenomvs.reconstruct.pipeline import dense_method
+
+    assert dense_method("sgbm") == "sgbm" and dense_method("none") == "none"
+    if pycolmap.has_cuda:
+        assert dense_method("auto") == dense_method("patch_match") == "patch_match"
+    else:
+        assert dense_method("auto") == "sgbm"
+        with pytest.raises(PhenoMVSError, match="needs pycolmap built with CUDA; use 'sgbm'"):
+            dense_method("patch_match")
