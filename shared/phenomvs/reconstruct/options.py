@@ -18,8 +18,9 @@ class ReconstructOptions:
     Intake: ``working_size`` downscales every photo (longer side, px; 0 keeps the size);
     ``blur_ratio`` rejects a photo whose sharpness (variance of the Laplacian) is below this
     fraction of the set's median; ``min_photos`` is the least a reconstruction accepts.
-    Features: ``max_features`` SIFT features an image (2048: on the 100-photo 1600 px twin, 4096 took
-    2.2x the CPU time in matching and 1.8x in mapping for the same registrations and camera error);
+    Features: ``max_features`` SIFT features an image (4096; 2048 halved the matching and mapping time of the
+    100-photo 1600 px twin with the same registrations, but at 640 px it left the 30-photo twin's cameras
+    4 % of the ring radius off and its cloud 14 mm from the mesh);
     ``feature_size`` longer side SIFT runs at (px; 0: the working size; keypoints come back in
     working pixels).
     Matching: ``matcher`` ``auto`` (exhaustive up to ``exhaustive_max`` photos, else ``ring``),
@@ -50,7 +51,7 @@ class ReconstructOptions:
     working_size: int = 1600
     blur_ratio: float = 0.15
     min_photos: int = 3
-    max_features: int = 2048
+    max_features: int = 4096
     feature_size: int = 0
     matcher: str = "auto"
     exhaustive_max: int = 25
