@@ -200,19 +200,6 @@ def wide_yield_record(record) -> tuple[list, list[str]]:
     return out, reasons
 
 
-def wide_yield_records(source, name: str | None = None) -> list[dict]:
-    """Yield records in the wide form ``plant, fruit_count, fruit_weight[g]`` (optional ``harvested_at``)
-    turned into observation records; ``ValueError`` naming the first bad record (see :func:`parse_yield`)."""
-    records, _, row_unit = load_records(source, name)
-    out = []
-    for number, record in records:
-        converted, reasons = wide_yield_record(record)
-        if reasons:
-            raise ValueError(f"{row_unit} {number}: {'; '.join(reasons)}")
-        out.extend(converted)
-    return out
-
-
 def parse_yield(source, timezone: str | None = None, name: str | None = None) -> Observations:
     """Yield records, long (observation) or wide (``plant, fruit_count, fruit_weight[g]``) form, dated or not.
 
