@@ -264,6 +264,17 @@ def test_time_series_json_and_csv(client, project, sessions):
     assert client.get(f"{base}/series", params={"format": "xml"}, headers=headers).status_code == 422
 
 
+def _cloud_capture(client, headers: dict, name: str) -> tuple[int, int]:
+    """A project ``name`` with one plant and a capture holding a tiny uploaded cloud: (project id, capture id)."""
+    project = client.post(f"{API}/projects", json={"name": name}, headers=headers).json()["id"]
+    plant = client.post(f"{API}/projects/{project}/plants", json={"code": "1"}, headers=headers).json()["id"]
+    capture = client.post(f"{API}/projects/{project}/captures", headers=headers, json={
+        "plant_id": plant, "captured_at": "2026-05-01T09:00:00Z", "source": "cloud"}).json()["id"]
+    client.post(f"{API}/projects/{project}/captures/{capture}/cloud", headers=headers,
+                files=[("file", ("p.ply", ply_ascii([(0, 0, 0), (0, 0, 1), (1, 0, 0)])))])
+    return project, capture
+
+
 @pytest.mark.parametrize("migrated_url", ["sqlite"], indirect=True)
 def test_a_job_that_cannot_be_queued_fails_with_a_hint_and_503(settings, accounts, sessions):
     from dataclasses import replace
@@ -276,12 +287,7 @@ def test_a_job_that_cannot_be_queued_fails_with_a_hint_and_503(settings, account
     with TestClient(create_app(down), raise_server_exceptions=False) as client:
         owner = accounts.user()
         h = owner.headers
-        project = client.post(f"{API}/projects", json={"name": "no broker"}, headers=h).json()["id"]
-        plant = client.post(f"{API}/projects/{project}/plants", json={"code": "1"}, headers=h).json()["id"]
-        capture = client.post(f"{API}/projects/{project}/captures", headers=h, json={
-            "plant_id": plant, "captured_at": "2026-05-01T09:00:00Z", "source": "cloud"}).json()["id"]
-        client.post(f"{API}/projects/{project}/captures/{capture}/cloud", headers=h,
-                    files=[("file", ("p.ply", ply_ascii([(0, 0, 0), (0, 0, 1), (1, 0, 0)])))])
+        project, capture = _cloud_capture(client, h, "no broker")
         response = client.post(f"{API}/projects/{project}/jobs", json={"capture_id": capture}, headers=h)
         assert response.status_code == 503, response.text
         job_id = response.json()["error"]["detail"]["job_id"]
@@ -305,12 +311,7 @@ def test_a_retry_after_a_503_creates_the_job_instead_of_replaying_queued(setting
     h = owner.headers
     down = replace(settings, broker_url="redis://127.0.0.1:1/0")  # nothing listens on port 1
     with TestClient(create_app(settings), raise_server_exceptions=False) as client:
-        project = client.post(f"{API}/projects", json={"name": "retry"}, headers=h).json()["id"]
-        plant = client.post(f"{API}/projects/{project}/plants", json={"code": "1"}, headers=h).json()["id"]
-        capture = client.post(f"{API}/projects/{project}/captures", headers=h, json={
-            "plant_id": plant, "captured_at": "2026-05-01T09:00:00Z", "source": "cloud"}).json()["id"]
-        client.post(f"{API}/projects/{project}/captures/{capture}/cloud", headers=h,
-                    files=[("file", ("p.ply", ply_ascii([(0, 0, 0), (0, 0, 1), (1, 0, 0)])))])
+        project, capture = _cloud_capture(client, h, "retry")
     keyed = {**h, "Idempotency-Key": "job-1"}
     with TestClient(create_app(down), raise_server_exceptions=False) as client:
         first = client.post(f"{API}/projects/{project}/jobs", json={"capture_id": capture}, headers=keyed)
