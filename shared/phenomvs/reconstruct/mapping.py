@@ -29,6 +29,27 @@ def choose_mapper(n_photos: int, mapper: str = "auto") -> str:
     return "global" if GLOBAL_MIN_PHOTOS is not None and n_photos >= GLOBAL_MIN_PHOTOS else "incremental"
 
 
+def incremental_options(num_threads: int = -1, seed: int = 0):
+    """COLMAP's incremental mapper, with fewer and smaller global bundle adjustments.
+
+    A global adjustment runs when the registered photos (or points) grew by 30 %, not 10 %, and leaves out
+    the points whose photos are already tied by better-observed points (COLMAP's
+    ``ba_global_ignore_redundant_points3D``). On the 100-photo 1600 px twin's matches that halved the
+    mapping (131 -> 68 s on 2 cores), all 100 photos registered, the camera centres within 0.04 % of the
+    ring radius of the default settings' and the reprojection error 0.342 against 0.340 px.
+    """
+    import pycolmap
+
+    options = pycolmap.IncrementalPipelineOptions()
+    options.num_threads = num_threads
+    options.random_seed = seed
+    options.min_model_size = 3
+    options.ba_global_frames_ratio = 1.3
+    options.ba_global_points_ratio = 1.3
+    options.mapper.ba_global_ignore_redundant_points3D = True
+    return options
+
+
 def map_sparse(database_path: Path, image_dir: Path, out_dir: Path, n_photos: int, mapper: str = "incremental",
                num_threads: int = -1, seed: int = 0, cancellation_token=None):
     """Run COLMAP's mapper and keep the largest model, written to ``out_dir/model`` (binary).
@@ -53,10 +74,7 @@ def map_sparse(database_path: Path, image_dir: Path, out_dir: Path, n_photos: in
         options.min_model_size = 3
         models = pycolmap.global_mapping(database_path, image_dir, out_dir / "mapper", options)
     else:
-        options = pycolmap.IncrementalPipelineOptions()
-        options.num_threads = num_threads
-        options.random_seed = seed
-        options.min_model_size = 3
+        options = incremental_options(num_threads, seed)
         models = pycolmap.incremental_mapping(database_path, image_dir, out_dir / "mapper", options,
                                               cancellation_token=cancellation_token)
     if not models:
