@@ -6,10 +6,10 @@ import asyncio
 import base64
 import binascii
 import weakref
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, TypeVar
 
 from fastapi import Depends, Query, Request
 from fastapi.concurrency import run_in_threadpool
@@ -17,12 +17,14 @@ from sqlalchemy import Select
 from sqlalchemy.orm import Session, sessionmaker
 
 from phenomvs.store import auth
-from phenomvs.store.access import ProjectAccess, project_access
+from phenomvs.store.access import ProjectAccess, key_project_access, project_access
 from phenomvs.store.db import API_DB_CONCURRENCY
 from phenomvs.store.models import ApiKey, Role, User
 from phenomvs.store.settings import ServiceSettings
 from phenomvs.store.storage import Storage
 from phenomvs_api.errors import ApiError
+
+T = TypeVar("T")
 
 
 def settings(request: Request) -> ServiceSettings:
@@ -91,6 +93,27 @@ class Caller:
     key: ApiKey
 
 
+def _unknown_key() -> ApiError:
+    return ApiError(401, "unauthorized", "the API key is unknown or revoked",
+                    headers={"WWW-Authenticate": 'Bearer error="invalid_token"'})
+
+
+def _required_key(request: Request) -> str:
+    presented = _presented_key(request)
+    if not presented:
+        raise ApiError(401, "unauthorized", "an API key is needed: send 'Authorization: Bearer <key>'",
+                       headers={"WWW-Authenticate": "Bearer"})
+    return presented
+
+
+def _remember(request: Request, db: Session, key: ApiKey) -> Caller:
+    if db.dirty:  # last_used_at moved on
+        db.commit()
+    request.state.user_id = key.user_id
+    request.state.caller = Caller(key.user, key)
+    return request.state.caller
+
+
 def caller(request: Request, db: DB) -> Caller:
     """The user whose API key the request carries (``Authorization: Bearer <key>`` or ``X-API-Key``); else 401.
 
@@ -100,19 +123,23 @@ def caller(request: Request, db: DB) -> Caller:
     known = getattr(request.state, "caller", None)
     if known is not None:
         return known
-    presented = _presented_key(request)
-    if not presented:
-        raise ApiError(401, "unauthorized", "an API key is needed: send 'Authorization: Bearer <key>'",
-                       headers={"WWW-Authenticate": "Bearer"})
-    key = auth.authenticate(db, presented)
+    key = auth.authenticate(db, _required_key(request))
     if key is None:
-        raise ApiError(401, "unauthorized", "the API key is unknown or revoked",
-                       headers={"WWW-Authenticate": 'Bearer error="invalid_token"'})
-    if db.dirty:  # last_used_at moved on
-        db.commit()
-    request.state.user_id = key.user_id
-    request.state.caller = Caller(key.user, key)
-    return request.state.caller
+        raise _unknown_key()
+    return _remember(request, db, key)
+
+
+def caller_access(request: Request, db: Session, project_id: int, needed: Role) -> ProjectAccess:
+    """The caller's access to the project (at least ``needed``): the key and the role in one query."""
+    known = getattr(request.state, "caller", None)
+    if known is not None:
+        return project_access(db, known.user, project_id, needed)
+    found = key_project_access(db, _required_key(request), project_id, needed)
+    if found is None:
+        raise _unknown_key()
+    key, access = found
+    _remember(request, db, key)
+    return access
 
 
 CurrentCaller = Annotated[Caller, Depends(caller)]
@@ -131,7 +158,7 @@ def _role(needed: Role):
     async def dependency(request: Request, project_id: int, db: DB) -> ProjectAccess:
         # The key and the role in one trip to a worker thread, not one each: under load a thread hop
         # costs as much as a query (every project route, a job-status poll above all, starts here).
-        return await run_in_threadpool(lambda: project_access(db, caller(request, db).user, project_id, needed))
+        return await run_in_threadpool(caller_access, request, db, project_id, needed)
 
     dependency.__name__ = f"require_{needed.value}"
     dependency.needed_role = needed  # read by the authorization test and the docs
@@ -149,10 +176,25 @@ Admin = Annotated[ProjectAccess, Depends(require_admin)]
 async def member_access(request: Request, project_id: int) -> ProjectAccess:
     """What ``Member`` checks, in a session of its own that is closed at once (the objects stay readable)."""
     async with gated_session(request) as db:
-        def check() -> ProjectAccess:
-            return project_access(db, caller(request, db).user, project_id, Role.member)
+        return await run_in_threadpool(caller_access, request, db, project_id, Role.member)
 
-        return await run_in_threadpool(check)
+
+async def in_one_trip(request: Request, project_id: int, needed: Role,
+                      work: Callable[[Session, ProjectAccess], T]) -> T:
+    """``work(session, access)`` after the caller's role check, both in one worker-thread trip, the session
+    closed in that trip too (its rollback is a round trip the event loop need not wait for).
+
+    For the hottest read routes: a route with ``Viewer`` and a sync body makes two trips, and a third when
+    FastAPI validates its response model; under 200 polling clients each trip costs as much as a query.
+    ``work`` must not keep the session (no streaming from it) and should return the response's body.
+    """
+    async with gated_session(request) as db:
+        def run() -> T:
+            result = work(db, caller_access(request, db, project_id, needed))
+            db.close()
+            return result
+
+        return await run_in_threadpool(run)
 
 
 # ----------------------------------------------------------------- pagination

@@ -12,10 +12,11 @@ from dataclasses import dataclass
 from typing import TypeVar
 
 from sqlalchemy import select
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, defer
 
 from phenomvs.errors import PhenoMVSError
-from phenomvs.store.models import Membership, Project, Role, User
+from phenomvs.store import auth
+from phenomvs.store.models import ApiKey, Membership, Project, Role, User
 
 ROLE_RANK = {Role.viewer: 1, Role.member: 2, Role.admin: 3}
 T = TypeVar("T")
@@ -54,13 +55,41 @@ def user_role(session: Session, user: User, project_id: int) -> Role | None:
 def project_access(session: Session, user: User, project_id: int, needed: Role = Role.viewer) -> ProjectAccess:
     """The project and the user's role in it, if at least ``needed``; NotFound for non-members."""
     if user.is_superuser:
-        project, role = session.get(Project, project_id), Role.admin
+        project, role = session.get(Project, project_id, options=[defer(Project.layout)]), Role.admin
     else:  # one round trip for the project and the membership (every project route asks this first)
         found = session.execute(
-            select(Project, Membership.role).outerjoin(
+            select(Project, Membership.role).options(defer(Project.layout)).outerjoin(
                 Membership, (Membership.project_id == Project.id) & (Membership.user_id == user.id))
             .where(Project.id == project_id)).first()
         project, role = found if found is not None else (None, None)
+    return grant(project, user, role, project_id, needed)
+
+
+def key_project_access(session: Session, key: str, project_id: int,
+                       needed: Role = Role.viewer) -> tuple[ApiKey, ProjectAccess] | None:
+    """The API key string ``key`` checked and its user's access to the project, in one round trip.
+
+    None when the key is not a live key (as :func:`~phenomvs.store.auth.authenticate`); NotFound or
+    Forbidden as :func:`project_access`. What every project route asks first, so it costs one query, not two.
+    """
+    parts = auth.parse_key(key)
+    if parts is None:
+        return None
+    prefix, secret = parts
+    found = session.execute(
+        auth.key_query(prefix).add_columns(Project, Membership.role).options(defer(Project.layout))
+        .select_from(ApiKey).outerjoin(Project, Project.id == project_id)
+        .outerjoin(Membership, (Membership.project_id == Project.id) & (Membership.user_id == ApiKey.user_id))
+    ).first()
+    row, project, role = found if found is not None else (None, None, None)
+    if auth.check_key(row, secret) is None:
+        return None
+    return row, grant(project, row.user, Role.admin if row.user.is_superuser else role, project_id, needed)
+
+
+def grant(project: Project | None, user: User, role: Role | None, project_id: int, needed: Role) -> ProjectAccess:
+    """``ProjectAccess`` when the project exists and ``role`` is at least ``needed``; else NotFound (no
+    project, or not a member: the two must look alike) or Forbidden (a member whose role is too low)."""
     if project is None or role is None:
         raise NotFound(f"project {project_id} not found")
     access = ProjectAccess(project, user, role)

@@ -18,7 +18,7 @@ import secrets
 from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 
-from sqlalchemy import select
+from sqlalchemy import Select, select
 from sqlalchemy.orm import Session, joinedload
 
 from phenomvs.errors import PhenoMVSError
@@ -43,7 +43,8 @@ def hash_secret(secret: str) -> str:
     return hashlib.sha256(secret.encode("ascii")).hexdigest()
 
 
-def _parse(key: str) -> tuple[str, str] | None:
+def parse_key(key: str) -> tuple[str, str] | None:
+    """``(prefix, secret)`` of a key string, None when it is not shaped like a key."""
     match = KEY_PATTERN.match(key.strip()) if key else None
     return (match.group(1), match.group(2)) if match else None
 
@@ -63,14 +64,14 @@ def create_key(session: Session, user: User, name: str = "default") -> NewKey:
     return NewKey(row, f"pmv_{prefix}_{secret}")
 
 
-def authenticate(session: Session, key: str) -> ApiKey | None:
-    """The live key row for the key string ``key``, else None (malformed, unknown, wrong secret, revoked)."""
-    parts = _parse(key)
-    if parts is None:
-        return None
-    prefix, secret = parts
-    # The user comes in the same query: every request needs it, and a lazy load is a second round trip.
-    row = session.scalar(select(ApiKey).options(joinedload(ApiKey.user)).where(ApiKey.prefix == prefix))
+def key_query(prefix: str) -> Select:
+    """The key row of ``prefix`` with its user in the same query (every request needs the user, and a lazy
+    load would be a second round trip); extend it with more entities to fetch them in that trip too."""
+    return select(ApiKey).options(joinedload(ApiKey.user)).where(ApiKey.prefix == prefix)
+
+
+def check_key(row: ApiKey | None, secret: str) -> ApiKey | None:
+    """``row`` if ``secret`` is its secret and it is not revoked, else None; moves ``last_used_at`` on."""
     if row is None or not hmac.compare_digest(row.key_hash, hash_secret(secret)):
         return None
     if row.revoked_at is not None:
@@ -82,6 +83,15 @@ def authenticate(session: Session, key: str) -> ApiKey | None:
     if last is None or now - last > LAST_USED_RESOLUTION:
         row.last_used_at = now
     return row
+
+
+def authenticate(session: Session, key: str) -> ApiKey | None:
+    """The live key row for the key string ``key``, else None (malformed, unknown, wrong secret, revoked)."""
+    parts = parse_key(key)
+    if parts is None:
+        return None
+    prefix, secret = parts
+    return check_key(session.scalar(key_query(prefix)), secret)
 
 
 def revoke(session: Session, key: ApiKey) -> None:

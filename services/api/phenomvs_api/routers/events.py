@@ -31,10 +31,10 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import StreamingResponse
 from sqlalchemy import or_, select
 
-from phenomvs.store.access import get_in_project, project_access
+from phenomvs.store.access import get_in_project
 from phenomvs.store.models import Job, JobState, Role
 from phenomvs.store.times import iso_utc
-from phenomvs_api.deps import caller
+from phenomvs_api.deps import caller_access
 from phenomvs_api.errors import responses
 
 router = APIRouter(prefix="/projects/{project_id}", tags=["events"], responses=responses(401, 404))
@@ -137,8 +137,7 @@ def _authorize(request: Request, project_id: int, job_id: int | None) -> None:
     """The viewer check of every project route, in a session of its own that closes before the stream starts:
     a stream lasts minutes, and must not hold one of the request sessions (and their gate) all that time."""
     with request.app.state.sessions() as db:
-        who = caller(request, db)
-        project_access(db, who.user, project_id, Role.viewer)
+        caller_access(request, db, project_id, Role.viewer)
         if job_id is not None:
             get_in_project(db, Job, job_id, project_id, "job")
 

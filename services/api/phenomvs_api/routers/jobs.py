@@ -8,16 +8,16 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Request
 from fastapi.encoders import jsonable_encoder
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from sqlalchemy import func, select
 
 from phenomvs.errors import PhenoMVSError
 from phenomvs.pipeline.jobs import JOB_STAGES, check_stages, default_stages, options_schema, parse_options
 from phenomvs.store import jobs as lifecycle
 from phenomvs.store.access import Conflict, get_in_project
-from phenomvs.store.models import Artifact, Capture, Job, JobState
+from phenomvs.store.models import Artifact, Capture, Job, JobState, Role
 from phenomvs.store.queue import queue_for
-from phenomvs_api.deps import DB, CurrentCaller, Member, Paging, Viewer, paginate, settings
+from phenomvs_api.deps import DB, CurrentCaller, Member, Paging, Viewer, in_one_trip, paginate, settings
 from phenomvs_api.errors import ApiError, responses
 from phenomvs_api.idempotency import Idempotency, created, idempotency, request_digest
 from phenomvs_api.schemas import JobCreate, JobOut, OptionsOut, Page, Rerun, StageOut
@@ -134,10 +134,15 @@ def list_jobs(access: Viewer, db: DB, page: Paging,
 
 
 @router.get("/projects/{project_id}/jobs/{job_id}", summary="Get a job: state, stages, percent, queue position, "
-            "log tail, error", response_model=JobOut)
-def get_job(job_id: int, access: Viewer, db: DB,
-            log: Annotated[int, Query(ge=0, le=1000, description="log entries to include")] = LOG_TAIL):
-    return job_out(db, get_in_project(db, Job, job_id, access.project.id, "job"), log_lines=log)
+            "log tail, error", response_model=JobOut, responses=responses(403))
+async def get_job(project_id: int, job_id: int, request: Request,
+                  log: Annotated[int, Query(ge=0, le=1000, description="log entries to include")] = LOG_TAIL):
+    # The status poll, the API's hottest route (dashboards poll every job every few seconds): the role
+    # check (what `Viewer` does), the job and its JSON in one worker-thread trip.
+    def read(db, access) -> str:
+        return job_out(db, get_in_project(db, Job, job_id, access.project.id, "job"), log).model_dump_json()
+
+    return Response(await in_one_trip(request, project_id, Role.viewer, read), media_type="application/json")
 
 
 def _accepted(db, job: Job) -> JSONResponse:

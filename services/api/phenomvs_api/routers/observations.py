@@ -3,19 +3,21 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import StreamingResponse
 from sqlalchemy import select
+from sqlalchemy.orm import Session
 
 from phenomvs.errors import PhenoMVSError
-from phenomvs.store.access import NotFound, get_in_project
-from phenomvs.store.models import Artifact, Job, Observation, Plant
+from phenomvs.store.access import NotFound, ProjectAccess, get_in_project
+from phenomvs.store.models import Artifact, Job, Observation, Plant, Role
 from phenomvs.store.series import SeriesQuery, csv_lines, observation_rows, series_json
 from phenomvs.traits.result import TRAIT_KEYS
-from phenomvs_api.deps import DB, Viewer, storage
+from phenomvs_api.deps import DB, Viewer, in_one_trip, storage
 from phenomvs_api.errors import responses
 from phenomvs_api.schemas import SeriesOut
 
@@ -64,31 +66,50 @@ def _wants_csv(request: Request, fmt: str | None) -> bool:
     return "text/csv" in accept and "application/json" not in accept
 
 
-def _answer(request: Request, db, query: SeriesQuery, fmt: str | None, filename: str):
+def _series(request: Request, fmt: str | None, filename: str, rows_or_json):
+    """The series as CSV (``rows_or_json`` are :func:`observation_rows`) or JSON (the bytes of :func:`series_json`,
+    sent as built: the response model documents it, but validating 10^5 points through pydantic would cost
+    seconds)."""
     if _wants_csv(request, fmt):
-        return StreamingResponse(csv_lines(observation_rows(db, query)), media_type="text/csv; charset=utf-8",
+        return StreamingResponse(csv_lines(rows_or_json), media_type="text/csv; charset=utf-8",
                                  headers={"Content-Disposition": f'attachment; filename="{filename}.csv"'})
-    # Sent as built: the response model documents it, but validating 10^5 points through pydantic would
-    # cost seconds.
-    return Response(series_json(db, query), media_type="application/json")
+    return Response(rows_or_json, media_type="application/json")
+
+
+def _read_series(request: Request, fmt: str | None, query_of: Callable[[Session, ProjectAccess], SeriesQuery]):
+    """The work of a series route, for :func:`~phenomvs_api.deps.in_one_trip`: the query's rows or JSON."""
+    csv_wanted = _wants_csv(request, fmt)
+
+    def read(db: Session, access: ProjectAccess):
+        query = query_of(db, access)
+        return observation_rows(db, query) if csv_wanted else series_json(db, query)
+
+    return read
 
 
 @router.get("/projects/{project_id}/plants/{plant_id}/series", summary="Trait time series of one plant",
             response_model=SeriesOut, responses=_CSV_RESPONSE)
-def plant_series(plant_id: int, request: Request, access: Viewer, db: DB, trait: TraitParam = None,
-                 from_: FromParam = None, to: ToParam = None, format: FormatParam = None):
-    plant = get_in_project(db, Plant, plant_id, access.project.id, "plant")
-    query = SeriesQuery(access.project.id, plant_ids=(plant.id,),
-                        traits=_check_traits(db, access.project.id, trait), start=from_, end=to)
-    return _answer(request, db, query, format, f"plant-{plant.id}-series")
+async def plant_series(project_id: int, plant_id: int, request: Request, trait: TraitParam = None,
+                       from_: FromParam = None, to: ToParam = None, format: FormatParam = None):
+    # Polled by dashboards beside the job status: the role check and the query in one worker-thread trip.
+    def query_of(db: Session, access: ProjectAccess) -> SeriesQuery:
+        plant = get_in_project(db, Plant, plant_id, access.project.id, "plant")
+        return SeriesQuery(access.project.id, plant_ids=(plant.id,),
+                           traits=_check_traits(db, access.project.id, trait), start=from_, end=to)
+
+    body = await in_one_trip(request, project_id, Role.viewer, _read_series(request, format, query_of))
+    return _series(request, format, f"plant-{plant_id}-series", body)
 
 
 @router.get("/projects/{project_id}/series", summary="Trait time series of every plant in the project",
             response_model=SeriesOut, responses=_CSV_RESPONSE)
-def project_series(request: Request, access: Viewer, db: DB, trait: TraitParam = None,
-                   plant_id: Annotated[list[int] | None, Query(description="only these plants (repeat)",
-                                                               max_length=1000)] = None,
-                   from_: FromParam = None, to: ToParam = None, format: FormatParam = None):
-    query = SeriesQuery(access.project.id, plant_ids=tuple(plant_id) if plant_id else None,
-                        traits=_check_traits(db, access.project.id, trait), start=from_, end=to)
-    return _answer(request, db, query, format, f"project-{access.project.id}-series")
+async def project_series(project_id: int, request: Request, trait: TraitParam = None,
+                         plant_id: Annotated[list[int] | None, Query(description="only these plants (repeat)",
+                                                                     max_length=1000)] = None,
+                         from_: FromParam = None, to: ToParam = None, format: FormatParam = None):
+    def query_of(db: Session, access: ProjectAccess) -> SeriesQuery:
+        return SeriesQuery(access.project.id, plant_ids=tuple(plant_id) if plant_id else None,
+                           traits=_check_traits(db, access.project.id, trait), start=from_, end=to)
+
+    body = await in_one_trip(request, project_id, Role.viewer, _read_series(request, format, query_of))
+    return _series(request, format, f"project-{project_id}-series", body)

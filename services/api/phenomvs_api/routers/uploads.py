@@ -32,13 +32,13 @@ from sqlalchemy import delete, select, update
 from sqlalchemy.exc import IntegrityError
 
 from phenomvs.store import chunked
-from phenomvs.store.access import Conflict, get_in_project, project_access
+from phenomvs.store.access import Conflict, get_in_project
 from phenomvs.store.models import Capture, CaptureSource, Role
 from phenomvs.store.retention import check_quota
 from phenomvs.store.upload_models import ChunkedUpload, ChunkedUploadFile, ChunkedUploadPart, UploadState
 from phenomvs.store.uploads import UploadRejected, UploadTooLarge, safe_name
 from phenomvs_api import intake
-from phenomvs_api.deps import DB, Member, Viewer, caller, settings, storage
+from phenomvs_api.deps import DB, Member, Viewer, caller_access, settings, storage
 from phenomvs_api.errors import ApiError, responses
 from phenomvs_api.routers.captures import artifact_out
 from phenomvs_api.schemas import CaptureOut
@@ -176,8 +176,7 @@ async def put_part(project_id: int, chunked_id: int, file_index: int, part_numbe
 
     def look_up() -> tuple[str, int]:
         with sessions() as db:
-            who = caller(request, db)
-            access = project_access(db, who.user, project_id, Role.member)
+            access = caller_access(request, db, project_id, Role.member)
             upload = _upload(db, access, chunked_id)
             if upload.state != UploadState.open:
                 raise Conflict(f"upload {chunked_id} is {upload.state.value}; it takes no more parts")
