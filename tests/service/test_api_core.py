@@ -179,6 +179,40 @@ def test_idempotency_key_replays_the_first_answer(client, accounts, sessions):
     assert client.post(f"{API}/projects", json={"name": "season 2"}, headers=key).status_code == 201
 
 
+def test_an_idempotency_key_is_kept_a_day_then_counts_as_new_and_is_swept(client, accounts, sessions, settings):
+    from datetime import timedelta
+
+    from sqlalchemy import select, update
+
+    from phenomvs.store.models import IdempotencyRecord, utcnow
+    from phenomvs.store.retention import expire_idempotency_records
+
+    owner = accounts.user()
+    project_id = _project(client, owner)
+    plants = f"{API}/projects/{project_id}/plants"
+
+    def post(code: str, key: str):
+        return client.post(plants, json={"code": code}, headers={**owner.headers, "Idempotency-Key": key})
+
+    assert post("1-1", "old").status_code == post("1-2", "fresh").status_code == 201
+    _error(post("1-3", "old"), 422, "idempotency_key_reused")  # within the day the key is taken
+    day = timedelta(seconds=settings.idempotency_keep_s)
+    with sessions() as session, session.begin():
+        session.execute(update(IdempotencyRecord).where(IdempotencyRecord.key == "old")
+                        .values(created_at=utcnow() - day - timedelta(minutes=1)))
+    renewed = post("1-3", "old")  # past the day: a new request, not a reuse
+    assert renewed.status_code == 201 and "idempotent-replayed" not in renewed.headers
+    assert post("1-3", "old").headers["idempotent-replayed"] == "true"  # and kept again from now on
+    with sessions() as session, session.begin():
+        session.execute(update(IdempotencyRecord).values(created_at=utcnow() - 2 * day))
+        session.execute(update(IdempotencyRecord).where(IdempotencyRecord.key == "fresh")
+                        .values(created_at=utcnow() - day / 2))
+    assert expire_idempotency_records(sessions, settings.idempotency_keep_s) == 1
+    assert expire_idempotency_records(sessions, settings.idempotency_keep_s) == 0
+    with sessions() as session:
+        assert session.scalars(select(IdempotencyRecord.key)).all() == ["fresh"]
+
+
 def test_keys_create_list_revoke(client, accounts):
     user = accounts.user()
     made = client.post(f"{API}/keys", json={"name": "laptop"}, headers=user.headers)

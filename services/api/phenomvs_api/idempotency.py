@@ -6,7 +6,9 @@ The same key with the same request replays that answer (header ``Idempotent-Repl
 same key with a different request is refused (422), since it is almost certainly a client bug. Keys
 are per user. Two requests with one key at the same moment: the second's insert hits the unique
 (user, key) constraint and rolls back, answering 409. A create whose object fails right after it is
-stored (a job the queue refuses: 503) deletes its record, so that a retry creates it again.
+stored (a job the queue refuses: 503) deletes its record, so that a retry creates it again. Answers are
+kept ``ServiceSettings.idempotency_keep_s`` (a day): an older key counts as new, and the API's hourly
+sweep deletes the records (``phenomvs.store.retention.expire_idempotency_records``).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass
+from datetime import timedelta
 from typing import Any
 
 from fastapi import Request
@@ -22,7 +25,8 @@ from fastapi.responses import JSONResponse
 from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
-from phenomvs.store.models import IdempotencyRecord
+from phenomvs.store.models import IdempotencyRecord, utcnow
+from phenomvs.store.times import as_utc
 from phenomvs_api.errors import ApiError
 
 HEADER = "Idempotency-Key"
@@ -50,6 +54,7 @@ class Idempotency:
     db: Session
     user_id: int
     key: str | None
+    keep_s: float = 24 * 3600.0
     digest: str | None = None
 
     def replay(self, digest: str) -> JSONResponse | None:
@@ -60,6 +65,10 @@ class Idempotency:
         record = self.db.scalar(select(IdempotencyRecord).where(IdempotencyRecord.user_id == self.user_id,
                                                                 IdempotencyRecord.key == self.key))
         if record is None:
+            return None
+        if as_utc(record.created_at) < utcnow() - timedelta(seconds=self.keep_s):  # expired, not yet swept
+            self.db.delete(record)
+            self.db.flush()
             return None
         if record.request_hash != digest:
             raise ApiError(422, "idempotency_key_reused",
@@ -86,7 +95,7 @@ class Idempotency:
 
 
 def idempotency(request: Request, db: Session, user_id: int) -> Idempotency:
-    return Idempotency(db, user_id, presented_key(request))
+    return Idempotency(db, user_id, presented_key(request), request.app.state.settings.idempotency_keep_s)
 
 
 def created(status: int, body: Any, idem: Idempotency, location: str | None = None) -> JSONResponse:

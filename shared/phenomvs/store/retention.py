@@ -12,11 +12,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 
-from sqlalchemy import func, select
+from sqlalchemy import delete, func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from phenomvs.store.db import transaction
-from phenomvs.store.models import Artifact, Capture, CaptureSource, Job, JobState, Project, utcnow
+from phenomvs.store.models import Artifact, Capture, CaptureSource, IdempotencyRecord, Job, JobState, Project, utcnow
 from phenomvs.store.times import as_utc
 from phenomvs.store.uploads import UploadTooLarge
 
@@ -134,3 +134,13 @@ def sweep(sessions: sessionmaker[Session], storage, now: datetime | None = None)
             job.intermediates_deleted_at = now
             report.jobs += 1
     return report
+
+
+def expire_idempotency_records(sessions: sessionmaker[Session], keep_s: float, now: datetime | None = None) -> int:
+    """Delete the ``Idempotency-Key`` answers stored more than ``keep_s`` seconds ago; returns how many.
+
+    They are only for retries of one request, and without this the table grows with every create for ever.
+    """
+    cutoff = (now or utcnow()) - timedelta(seconds=keep_s)
+    with transaction(sessions) as session:
+        return session.execute(delete(IdempotencyRecord).where(IdempotencyRecord.created_at < cutoff)).rowcount

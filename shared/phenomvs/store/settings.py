@@ -91,6 +91,9 @@ class ServiceSettings:
     max_stage_kills: int = 3
     #: Seconds an uncommitted chunked upload may stay idle before it is swept.
     upload_stale_s: float = 24 * 3600.0
+    #: Seconds a create's ``Idempotency-Key`` answer is kept for retries (a day, as most APIs keep them); an older
+    #: key counts as new, and the API's hourly sweep deletes its record.
+    idempotency_keep_s: float = 24 * 3600.0
     #: Seconds between two passes of the API's webhook dispatcher (0: no dispatcher in this process).
     webhook_poll_s: float = 2.0
     #: ``/metrics`` without an API key, for a Prometheus scraper on an internal network; by default it needs one.
@@ -121,6 +124,7 @@ class ServiceSettings:
             sweep_interval_s=_float("PHENOMVS_SWEEP_INTERVAL_S", cls.sweep_interval_s),
             max_stage_kills=_int("PHENOMVS_MAX_STAGE_KILLS", cls.max_stage_kills, minimum=1),
             upload_stale_s=_float("PHENOMVS_UPLOAD_STALE_S", cls.upload_stale_s),
+            idempotency_keep_s=_float("PHENOMVS_IDEMPOTENCY_KEEP_S", cls.idempotency_keep_s),
             webhook_poll_s=_float("PHENOMVS_WEBHOOK_POLL_S", cls.webhook_poll_s),
             metrics_public=_flag("PHENOMVS_METRICS_PUBLIC", cls.metrics_public),
         )
