@@ -173,6 +173,25 @@ def test_round_trip_of_objects_multipart_included(endpoint, bucket, s3, tmp_path
         store.path("projects/1/captures/2/cloud/big.bin")
 
 
+def test_the_download_cache_keeps_under_its_cap_least_recently_used_out_first(endpoint, bucket, tmp_path):
+    store = S3Storage(bucket, "site-a", local_root=tmp_path / "local", endpoint_url=endpoint,
+                      cache_bytes=2500)  # room for two of the three 1 KiB photos
+    keys = [f"projects/1/captures/2/photos/upper/{name}.jpg" for name in "abc"]
+    for key in keys:
+        store.put_stream(key, iter([os.urandom(1024)]))
+    cache = tmp_path / "cache"
+    a, b = (store.local_path(key, cache) for key in keys[:2])
+    hour_ago = time.time() - 3600
+    for path in (a, b):
+        os.utime(path, (hour_ago, hour_ago))  # both idle for an hour...
+    assert store.local_path(keys[1], cache) == b  # ...then b used again (a cache hit, no download)
+    c = store.local_path(keys[2], cache)  # the third download takes the folder past its cap: a goes
+    assert not a.exists() and not a.with_name(f".{a.name}.etag").exists()
+    assert b.read_bytes() == store.read_bytes(keys[1]) and c.read_bytes() == store.read_bytes(keys[2])
+    assert store.local_path(keys[0], cache).read_bytes() == store.read_bytes(keys[0])  # fetched again when asked
+    assert sum(p.stat().st_size for p in cache.rglob("*.jpg")) == 3072  # b, c, a: all used in the last 10 min
+
+
 def test_a_workdir_published_on_one_machine_is_materialized_on_another(endpoint, bucket, s3, tmp_path):
     machine_a = S3Storage(bucket, "site-a", local_root=tmp_path / "a", endpoint_url=endpoint)
     machine_b = S3Storage(bucket, "site-a", local_root=tmp_path / "b", endpoint_url=endpoint)

@@ -28,6 +28,7 @@ from botocore.config import Config
 from botocore.exceptions import BotoCoreError, ClientError, EndpointConnectionError, NoCredentialsError
 
 from phenomvs.errors import PhenoMVSError
+from phenomvs.store import cache
 from phenomvs.store.storage import STAGING_PREFIX, LocalStorage, StorageError, StoredFile, is_staging_key, write_chunks
 
 MiB = 1024 * 1024
@@ -76,8 +77,10 @@ class S3Storage:
     is_remote = True
 
     def __init__(self, bucket: str, prefix: str = "", *, local_root: Path, endpoint_url: str | None = None,
-                 client=None, multipart_bytes: int = MULTIPART_BYTES) -> None:
+                 client=None, multipart_bytes: int = MULTIPART_BYTES, cache_bytes: int = cache.DEFAULT_CACHE_BYTES) -> None:
         self.bucket, self.prefix, self.endpoint_url = bucket, prefix.strip("/"), endpoint_url
+        #: What :meth:`local_path`'s download cache may hold on this machine (least recently used out first).
+        self.cache_bytes = cache_bytes
         self.local = LocalStorage(local_root)
         #: This machine's side of the storage (staging, workdirs); LocalStorage.root is the whole storage.
         self.root = self.local.root
@@ -281,19 +284,23 @@ class S3Storage:
 
     def local_path(self, key: str, cache_dir: Path | None = None) -> Path:
         """A local file with the content of ``key``: downloaded once into ``cache_dir`` (default
-        ``<local_root>/cache``) and reused while the object's ETag is unchanged."""
+        ``<local_root>/cache``) and reused while the object's ETag is unchanged; the folder is kept under
+        ``cache_bytes``, the least recently used files out first (:mod:`phenomvs.store.cache`)."""
         if is_staging_key(key):
             return self.local.path(key)
         head = self._head(key)
         if head is None:
             raise FileNotFoundError(key)
-        cached = Path(cache_dir or self.local.root / "cache").joinpath(*PurePosixPath(key).parts)
-        tag_file = cached.with_name(f".{cached.name}.etag")
+        cache_root = Path(cache_dir or self.local.root / "cache")
+        cached = cache_root.joinpath(*PurePosixPath(key).parts)
+        tag_file = cache.sidecar(cached)
         etag = str(head.get("ETag", ""))
         if cached.is_file() and tag_file.is_file() and tag_file.read_text() == etag:
+            cache.touch(cached)
             return cached
         self.fetch(key, cached)
         tag_file.write_text(etag)
+        cache.prune(cache_root, self.cache_bytes, keep=cached)
         return cached
 
     def presigned_url(self, key: str, seconds: int, filename: str | None = None,

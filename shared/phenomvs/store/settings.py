@@ -13,6 +13,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from phenomvs.store.cache import DEFAULT_CACHE_BYTES
+
 MiB = 1024 * 1024
 
 
@@ -73,6 +75,8 @@ class ServiceSettings:
     storage_url: str | None = None
     #: The S3 API's URL for a store other than AWS (MinIO, Ceph, moto); None for AWS itself.
     s3_endpoint_url: str | None = None
+    #: Bytes of downloaded inputs a machine keeps for reuse on S3 storage (least recently used out first).
+    input_cache_bytes: int = DEFAULT_CACHE_BYTES
     #: Downloads from S3: True answers 307 to a presigned URL, False streams the object through the API.
     s3_redirect_downloads: bool = True
     #: How long a presigned download URL stays valid (seconds).
@@ -116,6 +120,7 @@ class ServiceSettings:
             api_url=os.environ.get("PHENOMVS_API_URL", cls.api_url),
             storage_url=os.environ.get("STORAGE_URL") or None,
             s3_endpoint_url=os.environ.get("S3_ENDPOINT_URL") or None,
+            input_cache_bytes=_int("PHENOMVS_INPUT_CACHE_BYTES", cls.input_cache_bytes),
             s3_redirect_downloads=_flag("S3_REDIRECT_DOWNLOADS", cls.s3_redirect_downloads),
             s3_presign_s=_int("S3_PRESIGN_S", cls.s3_presign_s),
             webhook_allow_private=_flag("PHENOMVS_WEBHOOK_ALLOW_PRIVATE", cls.webhook_allow_private),

@@ -230,5 +230,6 @@ def open_storage(settings: ServiceSettings) -> Storage:
         from phenomvs.store.s3 import S3Storage, parse_s3_url
 
         bucket, prefix = parse_s3_url(url)
-        return S3Storage(bucket, prefix, local_root=settings.storage_dir, endpoint_url=settings.s3_endpoint_url)
+        return S3Storage(bucket, prefix, local_root=settings.storage_dir, endpoint_url=settings.s3_endpoint_url,
+                         cache_bytes=settings.input_cache_bytes)
     raise PhenoMVSError(f"STORAGE_URL {url!r}: use s3://bucket/prefix or file:///a/folder (or leave it unset)")
