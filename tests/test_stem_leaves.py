@@ -9,7 +9,7 @@ from phenomvs.evaluate import internode_errors, mape, match_nodes, node_scores
 from phenomvs.labels import Organ
 from phenomvs.synth import make_twin
 from phenomvs.traits.leaves import blade_area, fruit_count, leaf_traits
-from phenomvs.traits.stem import stem_traits
+from phenomvs.traits.stem import StemAxis, petiole_node, stem_traits
 
 # Stages with a middling and a grown plant; one seed each keeps the file fast.
 CASES = [(3, 1), (5, 1)]
@@ -92,3 +92,48 @@ def test_no_stem_points():
     pts = np.random.default_rng(1).uniform(size=(50, 3))
     res = stem_traits(pts, np.full(50, Organ.LEAF), np.ones(50))
     assert res.node_number == 0 and res.stem_length is None and res.warnings
+
+
+def test_blade_area_ignores_stray_points():
+    # A 5 cm square blade with a few stray points (MVS outliers, stem points) a centimetre or two off it:
+    # their nearest-neighbour spacing is large, and wide triangles joining them to the blade are no blade.
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(0.0, 0.05, size=(8_000, 2))
+    pts = np.column_stack([xy, 0.0005 * rng.standard_normal(len(xy))])
+    strays = np.column_stack([rng.uniform(-0.02, 0.07, size=(25, 2)), rng.uniform(-0.004, 0.004, 25)])
+    strays = strays[(strays[:, :2] < 0.0).any(axis=1) | (strays[:, :2] > 0.05).any(axis=1)]
+    assert blade_area(np.vstack([pts, strays])) == pytest.approx(0.0025, rel=0.05)
+
+
+def _stem_axis(height: float = 0.1) -> StemAxis:
+    """A vertical stem axis of radius 2 mm from z = 0 to ``height``, sampled every millimetre."""
+    s = np.arange(0.0, height + 1e-9, 0.001)
+    return StemAxis(np.column_stack([np.zeros_like(s), np.zeros_like(s), s]), s, np.full(len(s), 0.002))
+
+
+def test_node_of_a_leaf_whose_blade_droops_against_the_stem():
+    # The petiole leaves the stem at z = 5 cm; the leaf arches over and hangs down past the stem,
+    # brushing it at z = 2 cm (closer to it than the petiole's base), and on out to the tip.
+    # The node is where the petiole meets the stem, not where the blade touches it.
+    rng = np.random.default_rng(4)
+    corners = np.array([[0.003, 0.0, 0.05], [0.02, 0.0, 0.065], [0.035, 0.0, 0.055], [0.012, 0.0, 0.03],
+                        [0.0022, 0.0, 0.02], [0.01, 0.02, 0.01], [0.03, 0.03, 0.005]])
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(corners, axis=0), axis=1))]
+    s = np.linspace(0.0, arc[-1], 5_000)
+    pts = np.column_stack([np.interp(s, arc, corners[:, a]) for a in range(3)])
+    pts += 0.0002 * rng.standard_normal(pts.shape)
+    node = petiole_node(pts, _stem_axis())
+    assert node is not None
+    assert abs(node[0] - 0.05) < 0.006
+
+
+def test_node_of_a_leaf_with_stray_points_on_the_stem():
+    # A leaf whose petiole base was not reconstructed: its nearest real points are 5 mm off the stem
+    # at z = 5 cm, while two stray stem points labelled leaf cling to the stem's surface at z = 2 cm.
+    rng = np.random.default_rng(5)
+    t = rng.uniform(0.0, 1.0, 3_000)
+    leaf = np.column_stack([0.007 + 0.08 * t, 0.01 * rng.uniform(-1.0, 1.0, len(t)) * t, 0.05 + 0.03 * t])
+    strays = np.array([[0.0021, 0.0, 0.020], [0.0, 0.0021, 0.021]])
+    node = petiole_node(np.vstack([leaf, strays]), _stem_axis())
+    assert node is not None
+    assert abs(node[0] - 0.05) < 0.008

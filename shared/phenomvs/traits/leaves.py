@@ -20,11 +20,13 @@ from the stem's surface, as the digital twin defines them.
 from __future__ import annotations
 
 import numpy as np
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import Delaunay, cKDTree
 
 from phenomvs.cloud.filters import voxel_downsample_indices
 from phenomvs.labels import Organ
 from phenomvs.skeleton import skeletonize
+from phenomvs.skeleton.graph import knn_graph
 from phenomvs.traits.stem import StemResult, laplacian_smooth, petiole_line
 
 #: The petiole stretch whose chord gives inclination and azimuth, m.
@@ -35,6 +37,11 @@ PATCH = 0.02
 PLANARITY_RADIUS = 0.008
 #: A point whose neighbourhood is this linear (second / first eigenvalue) is petiole or rachis.
 LINEAR_RATIO = 0.12
+#: Pieces of a blade with fewer than this share of its points are strays, not blade.
+SHEET_SHARE = 0.01
+#: ... but a piece of this many points is blade whatever its share (a leaflet cut off by a hole): strays
+#: come one or two together.
+SHEET_POINTS = 4
 #: Triangles with an edge longer than this many local point spacings are holes or outside the blade.
 EDGE_FACTOR = 5.0
 
@@ -178,6 +185,9 @@ def _leaf_curve(pts: np.ndarray, exit_point: np.ndarray, u: np.ndarray) -> np.nd
 def blade_area(pts: np.ndarray) -> float:
     """One-sided area (m²) of the leaf blades among a leaf's points (petiole and rachis left out).
 
+    Stray points (pieces of the blade's neighbour graph too small to be
+    blade, see :func:`_in_sheets`) are dropped first: the triangle filter
+    scales with each point's spacing and would keep their wide triangles.
     Patches: one per occupied PATCH voxel, centred at the points' mean there,
     holding the blade points within 1.25 PATCH of it. All patches' planes are
     fitted at once (batched 3x3 covariances); only the 2D Delaunay
@@ -189,6 +199,7 @@ def blade_area(pts: np.ndarray) -> float:
     if len(pts) < 10:
         return 0.0
     blade = pts[~_linear_mask(pts)]
+    blade = blade[_in_sheets(blade)]
     if len(blade) < 3:
         return 0.0
     tree = cKDTree(blade)
@@ -242,6 +253,22 @@ def blade_area(pts: np.ndarray) -> float:
     ok &= nearest == owner
     cross = (b[:, 0] - a[:, 0]) * (cc[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (cc[:, 0] - a[:, 0])
     return float(0.5 * np.abs(cross[ok]).sum())
+
+
+def _in_sheets(pts: np.ndarray, share: float = SHEET_SHARE) -> np.ndarray:
+    """Points (N,) in pieces of the blade's neighbour graph holding at least ``share`` of its points.
+
+    Stray points (reconstruction outliers, a few stem points) lie apart
+    from the blades: their nearest-neighbour spacing is large, so the
+    triangle filter, which scales with the spacing, would keep the wide
+    triangles that join them to the blade and count area that is not there.
+    """
+    if len(pts) < 10:
+        return np.ones(len(pts), dtype=bool)
+    graph = knn_graph(pts, 6, max_edge="spacing")
+    _, piece = connected_components(graph, directed=False)
+    size = np.bincount(piece)
+    return size[piece] >= min(max(share * len(pts), 3), SHEET_POINTS)
 
 
 def _linear_mask(pts: np.ndarray) -> np.ndarray:

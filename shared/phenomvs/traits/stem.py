@@ -17,7 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
 from phenomvs.labels import Organ
@@ -30,6 +30,8 @@ PETIOLE_FIT = 0.025
 AXIS_STEP = 0.001
 #: Width of the geodesic bands along a petiole, m.
 BAND = 0.0025
+#: Leaf points this much farther from the stem's surface than the nearest one may still be the petiole's base, m.
+ATTACH_TOLERANCE = 0.003
 
 
 @dataclass
@@ -215,7 +217,8 @@ def petiole_line(leaf_pts: np.ndarray, axis: StemAxis, reach: float = PETIOLE_FI
     and the index of the leaf point nearest the stem's surface; None when the leaf is too small.
 
     The leaf points are sorted into bands of equal geodesic distance from
-    the ones at the stem's surface; the bands' centroids follow the petiole's
+    the ones at the stem's surface round the petiole's base (see
+    :func:`attachment_index`); the bands' centroids follow the petiole's
     axis until the blades begin (a band much wider than the first ones),
     and the line is fitted through those centroids.
     """
@@ -223,8 +226,8 @@ def petiole_line(leaf_pts: np.ndarray, axis: StemAxis, reach: float = PETIOLE_FI
         return None
     s, d = axis.project(leaf_pts)
     gap = d - axis.radius_at(s)
-    start = int(np.argmin(gap))
     graph = knn_graph(leaf_pts, min(8, len(leaf_pts) - 1))
+    start = attachment_index(gap, leaf_pts)
     sources = np.flatnonzero((gap <= gap[start] + BAND) & (np.linalg.norm(leaf_pts - leaf_pts[start], axis=1) < 0.01))
     geo = dijkstra(graph, directed=False, indices=sources, min_only=True, limit=1.5 * reach)
     ok = np.isfinite(geo) & (geo <= reach)
@@ -256,6 +259,44 @@ def petiole_line(leaf_pts: np.ndarray, axis: StemAxis, reach: float = PETIOLE_FI
     if float(np.sum(t * (dc - dc.mean()))) < 0.0:
         u = -u
     return centre, u, start
+
+
+def attachment_index(gap: np.ndarray, leaf_pts: np.ndarray, tolerance: float = ATTACH_TOLERANCE) -> int:
+    """Index of the leaf point (of ``leaf_pts`` (N, 3), m) where the petiole joins the stem.
+
+    ``gap`` (N,) is each point's distance to the stem's surface, m. The
+    point nearest the surface is not always the petiole's base: a drooping
+    blade can come closer to the stem lower down. The petiole's base is an
+    end of the leaf: of the points within ``tolerance`` of the closest
+    approach, the one geodesically farthest from the leaf's far end (the end
+    of a longest geodesic path that lies farther from the stem) is taken;
+    a blade touching the stem lies in the middle of the leaf's geodesic span.
+    The geodesics run on a spacing-capped neighbour graph, within the piece
+    of the nearest point that is no stray: stray points (outliers, a few stem
+    points labelled leaf) make pieces of their own and are never the base.
+    """
+    nearest = int(np.argmin(gap))
+    if len(leaf_pts) < 10:
+        return nearest
+    graph = knn_graph(leaf_pts, min(8, len(leaf_pts) - 1), max_edge="spacing")
+    _, piece = connected_components(graph, directed=False)
+    size = np.bincount(piece)
+    # Stray points (a few stem points, outliers) make pieces of their own: never the attachment.
+    solid = size[piece] >= min(max(0.01 * len(leaf_pts), 3), 30)
+    if not solid.any():
+        return nearest
+    nearest = int(np.flatnonzero(solid)[np.argmin(gap[solid])])
+    own = piece == piece[nearest]
+    near = np.flatnonzero(own & (gap <= gap[nearest] + tolerance))
+    if len(near) < 2 or own.sum() < 10:
+        return nearest
+    geo = dijkstra(graph, directed=False, indices=nearest)
+    # Two sweeps give the ends of a longest geodesic path; the far end is the one off the stem.
+    a = int(np.argmax(np.where(own & np.isfinite(geo), geo, -1.0)))
+    geo_a = dijkstra(graph, directed=False, indices=a)
+    b = int(np.argmax(np.where(own & np.isfinite(geo_a), geo_a, -1.0)))
+    geo_far = geo_a if gap[a] >= gap[b] else dijkstra(graph, directed=False, indices=b)
+    return int(near[np.argmax(np.where(np.isfinite(geo_far[near]), geo_far[near], -1.0))])
 
 
 def petiole_node(leaf_pts: np.ndarray, axis: StemAxis) -> tuple[float, np.ndarray] | None:
