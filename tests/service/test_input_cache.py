@@ -23,7 +23,7 @@ def test_the_least_recently_used_files_go_first_until_the_folder_fits(tmp_path):
     older = _file(tmp_path, "p/1/b.jpg", 400, 8000)
     recent = _file(tmp_path, "p/2/c.jpg", 400, 7000)
     pruned = prune(tmp_path, 500, now=NOW)
-    assert (pruned.files, pruned.bytes) == (2, 800)
+    assert (pruned.files, pruned.bytes, pruned.remaining) == (2, 800, 400)
     assert not oldest.exists() and not older.exists() and recent.exists()
     assert not sidecar(oldest).exists() and sidecar(recent).exists()  # the ETag goes with its file
     assert prune(tmp_path, 500, now=NOW).files == 0  # under the cap: nothing more

@@ -25,6 +25,8 @@ MIN_IDLE_S = 600.0
 class Pruned:
     files: int
     bytes: int
+    #: Bytes the folder holds afterwards (ETag sidecars not counted).
+    remaining: int
 
 
 def sidecar(path: Path) -> Path:
@@ -70,4 +72,4 @@ def prune(root: Path, max_bytes: int, *, keep: Path | None = None, min_idle_s: f
             continue
         sidecar(path).unlink(missing_ok=True)
         files, freed = files + 1, freed + size
-    return Pruned(files, freed)
+    return Pruned(files, freed, total - freed)

@@ -81,6 +81,10 @@ class S3Storage:
         self.bucket, self.prefix, self.endpoint_url = bucket, prefix.strip("/"), endpoint_url
         #: What :meth:`local_path`'s download cache may hold on this machine (least recently used out first).
         self.cache_bytes = cache_bytes
+        # Bytes each cache folder held at its last prune plus what was downloaded into it since: the folder
+        # is walked again only when that may pass the cap, not after every download (another process
+        # downloading into the same folder is seen at the next walk, so the folder may pass the cap by that).
+        self._cache_used: dict[Path, int] = {}
         self.local = LocalStorage(local_root)
         #: This machine's side of the storage (staging, workdirs); LocalStorage.root is the whole storage.
         self.root = self.local.root
@@ -285,7 +289,8 @@ class S3Storage:
     def local_path(self, key: str, cache_dir: Path | None = None) -> Path:
         """A local file with the content of ``key``: downloaded once into ``cache_dir`` (default
         ``<local_root>/cache``) and reused while the object's ETag is unchanged; the folder is kept under
-        ``cache_bytes``, the least recently used files out first (:mod:`phenomvs.store.cache`)."""
+        ``cache_bytes``, the least recently used files out first (:mod:`phenomvs.store.cache`); the folder
+        is walked for that on the first download and whenever the bytes downloaded since may pass the cap."""
         if is_staging_key(key):
             return self.local.path(key)
         head = self._head(key)
@@ -300,7 +305,11 @@ class S3Storage:
             return cached
         self.fetch(key, cached)
         tag_file.write_text(etag)
-        cache.prune(cache_root, self.cache_bytes, keep=cached)
+        used = self._cache_used.get(cache_root)
+        used = None if used is None else used + cached.stat().st_size
+        if used is None or used > self.cache_bytes:
+            used = cache.prune(cache_root, self.cache_bytes, keep=cached).remaining
+        self._cache_used[cache_root] = used
         return cached
 
     def presigned_url(self, key: str, seconds: int, filename: str | None = None,
