@@ -37,13 +37,9 @@ def test_all_photos_register_and_cameras_match(processed):
 
     capture, out = processed
     report = json.loads((out / "reconstruction" / "report.json").read_text())["summary"]
-    assert report["photos_used"] == 30 and report["registered"] == 30
-    assert report["metric"] and report["scale_source"] == "markers" and report["gravity"] == "markers"
-    assert report["scale_residual"] < 0.03
+    assert report["photos_used"] == 30 and report["gravity"] == "markers" and report["scale_residual"] < 0.03
     cameras = camera_accuracy(out / "reconstruction" / "cameras.json", capture / "cameras.json")
-    assert cameras["matched"] == 30
-    assert cameras["max_error_over_radius"] < 0.01
-    assert abs(cameras["scale"] - 1) < 0.01  # metric from the markers alone
+    _assert_cameras_within_the_bars(report, cameras)  # all registered, 1 % of the radius, metric from the markers
 
 
 def test_dense_cloud_against_the_true_mesh(processed):

@@ -13,6 +13,12 @@ from pathlib import Path
 from phenomvs.reconstruct.intake import IntakeResult
 
 
+def ring_reach(n: int, overlap: int = 6) -> int:
+    """How many successors each photo of a ring of ``n`` is paired with: ``overlap``, at most ``n / 6``
+    (photos more than ~60 degrees apart round a ring rarely match), at least 2."""
+    return max(2, min(overlap, round(n / 6), n - 1))
+
+
 def ring_pairs(groups: list[list[str]], overlap: int = 6, cross: int = 2) -> list[tuple[str, str]]:
     """Unordered image pairs for ring captures.
 
@@ -28,8 +34,7 @@ def ring_pairs(groups: list[list[str]], overlap: int = 6, cross: int = 2) -> lis
 
     for ring in groups:
         n = len(ring)
-        # Photos more than ~60 degrees apart round a ring rarely match: cap the overlap at n / 6.
-        reach = max(2, min(overlap, round(n / 6), n - 1))
+        reach = ring_reach(n, overlap)
         for i in range(n):
             for k in range(1, reach + 1):
                 add(ring[i], ring[(i + k) % n])
@@ -45,7 +50,7 @@ def ring_pairs(groups: list[list[str]], overlap: int = 6, cross: int = 2) -> lis
 
 def closure_pairs(groups: list[list[str]], overlap: int = 6) -> list[tuple[str, str]]:
     """The pairs that close each ring: photo i with the photos up to ``k`` after it that lie past the
-    ring's end (``(i + j) mod n`` wraps round), ``k`` as in :func:`ring_pairs`. Sorted, no duplicates.
+    ring's end (``(i + j) mod n`` wraps round), ``k`` = :func:`ring_reach`. Sorted, no duplicates.
 
     COLMAP's sequential pairing follows the name order only (its loop detection needs a vocabulary
     tree, a download), so a ring's last photos never meet its first: on the 30-photo twin the rings
@@ -54,7 +59,7 @@ def closure_pairs(groups: list[list[str]], overlap: int = 6) -> list[tuple[str, 
     pairs: set[tuple[str, str]] = set()
     for ring in groups:
         n = len(ring)
-        reach = max(2, min(overlap, round(n / 6), n - 1))
+        reach = ring_reach(n, overlap)
         for i in range(max(0, n - reach), n):
             for j in range(1, reach + 1):
                 if i + j >= n and ring[i] != ring[(i + j) % n]:
