@@ -83,6 +83,7 @@ async def main(url: str, key: str, spec: dict) -> dict:
     headers = {"Authorization": f"Bearer {key}"}
     project, jobs, plants, captures = spec["project"], spec["jobs"], spec["plants"], spec["captures"]
     latencies: dict[str, list[float]] = {"status": [], "series": [], "upload": []}
+    began: dict[str, list[float]] = {kind: [] for kind in latencies}  # perf_counter() at each request's start
     errors: list[str] = []
     stop_at = time.monotonic() + spec["seconds"]
     target = urlsplit(url)
@@ -92,6 +93,7 @@ async def main(url: str, key: str, spec: dict) -> dict:
             errors.append(f"{kind} {path}: {type(text).__name__} {text}")
             return
         latencies[kind].append(time.perf_counter() - started)
+        began[kind].append(started)
         if status != ok:
             errors.append(f"{kind} {path}: {status} {str(text)[:200]}")
 
@@ -136,9 +138,14 @@ async def main(url: str, key: str, spec: dict) -> dict:
         await asyncio.gather(*(poller(i) for i in range(spec["clients"])), *(uploader(i) for i in range(spec["uploads"])))
         elapsed = time.monotonic() - started
     total = sum(len(v) for v in latencies.values())
+    # The polls that started once every upload had been answered: the upload burst of the first seconds (10
+    # multipart bodies parsed and checked by the API) apart from the steady state of a polled service.
+    uploads_done = max((b + t for b, t in zip(began["upload"], latencies["upload"])), default=0.0)
+    after = {f"{kind}_after_uploads": _percentiles([t for b, t in zip(began[kind], latencies[kind]) if b > uploads_done])
+             for kind in ("status", "series")}
     return {"clients": spec["clients"], "uploads": spec["uploads"], "seconds": round(elapsed, 1), "requests": total,
             "throughput_rps": round(total / elapsed, 1), "errors": len(errors), "first_errors": errors[:5],
-            **{kind: _percentiles(values) for kind, values in latencies.items()}}
+            **{kind: _percentiles(values) for kind, values in latencies.items()}, **after}
 
 
 if __name__ == "__main__":

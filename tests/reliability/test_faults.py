@@ -213,10 +213,15 @@ def test_postgres_restarted_api_answers_503_then_recovers_by_itself(tmp_path):
 
         app = create_app(small_settings(tmp_path / "state", postgres.url))
         with TestClient(app, raise_server_exceptions=False) as client:
-            assert client.post(f"{API}/projects", json={"name": "before"}, headers=key.headers).status_code == 201
+            project = client.post(f"{API}/projects", json={"name": "before"}, headers=key.headers).json()["id"]
+            plant = client.post(f"{API}/projects/{project}/plants", json={"code": "1-1"}, headers=key.headers).json()
+            # the plant series takes the fast reads' own connections (phenomvs.store.fastread), not the ORM's
+            series = f"{API}/projects/{project}/plants/{plant['id']}/series"
+            assert client.get(series, headers=key.headers).status_code == 200
             postgres.stop("immediate")  # as a crash
             down = [client.get(f"{API}/projects", headers=key.headers),
-                    client.post(f"{API}/projects", json={"name": "while down"}, headers=key.headers)]
+                    client.post(f"{API}/projects", json={"name": "while down"}, headers=key.headers),
+                    client.get(series, headers=key.headers)]
             ready = client.get("/readyz")
             alive = client.get("/healthz")
             postgres.start()
@@ -229,6 +234,7 @@ def test_postgres_restarted_api_answers_503_then_recovers_by_itself(tmp_path):
             recovered_s = time.monotonic() - started
             created = client.post(f"{API}/projects", json={"name": "after"}, headers=key.headers)
             ready_after = client.get("/readyz")
+            series_after = client.get(series, headers=key.headers)  # its pooled connections died with the server
     finally:
         postgres.remove()
     report("postgres restarted", trials=1, statuses_while_down=[r.status_code for r in down],
@@ -242,6 +248,7 @@ def test_postgres_restarted_api_answers_503_then_recovers_by_itself(tmp_path):
     assert answer.status_code == 200, answer.text
     assert [p["name"] for p in answer.json()["items"]] == ["before"]  # the write while down did not happen
     assert created.status_code == 201 and ready_after.status_code == 200
+    assert series_after.status_code == 200 and series_after.json() == {"project_id": project, "series": []}
 
 
 # ----------------------------------------------------------------- disk full

@@ -1,5 +1,6 @@
 """The key and project-role check that every project route starts with: one query, the same answers as the
-two-step check (authenticate the key, then look the role up), and a job-status poll of three queries."""
+two-step check (authenticate the key, then look the role up), and a job-status poll of three ORM queries (none
+on PostgreSQL, where it has prepared SQL of its own)."""
 
 from __future__ import annotations
 
@@ -123,8 +124,9 @@ def test_a_status_poll_costs_three_queries_and_answers_the_job(client, accounts,
     body = answer.json()
     assert (body["id"], body["state"], body["queue_position"], len(body["log"])) == (ids[1], "queued", 0, 50)
     assert body["log"][-1] == {"message": "line 59"} and body["created_at"].endswith("Z")
-    # the key and role, the job, the queue position; a transaction's BEGIN is not a statement here
-    assert len(statements) == 3, statements
+    # the key and role, the job, the queue position; a transaction's BEGIN is not a statement here. On PostgreSQL
+    # the poll takes prepared SQL of its own, outside the ORM (test_fastread.py)
+    assert len(statements) == (0 if client.app.state.fast_reads else 3), statements
     assert client.get(f"{path}?log=0", headers=viewer.headers).json()["log"] == []
     missing = client.get(f"{API}/projects/{ids[0]}/jobs/{ids[1] + 1}", headers=viewer.headers)
     assert missing.status_code == 404 and missing.json()["error"]["code"] == "not_found"

@@ -331,6 +331,37 @@ def test_openapi_documents_every_route(client):
     assert client.get(f"{API}/docs").status_code == 200
 
 
+def test_every_route_is_reached_by_its_own_path(app):
+    """No route shadows another: the routers are included hot ones first (app.py), and a request goes to the first
+    route whose path matches, so each documented operation, its path parameters filled in as numbers and as
+    words, must land on a route of that path (the route FastAPI selected is ``scope["route"]``; no key is sent,
+    the 401 comes after the selection)."""
+    import re
+
+    from fastapi.testclient import TestClient
+
+    selected = []
+
+    async def recording(scope, receive, send):  # noqa: ANN001 - ASGI
+        await app(scope, receive, send)
+        if scope["type"] == "http":
+            selected.append(scope.get("route"))
+
+    with TestClient(recording, raise_server_exceptions=False) as client:
+        spec = client.get(f"{API}/openapi.json").json()
+        for path, operations in spec["paths"].items():
+            for method, operation in operations.items():
+                for filler in ("7", "word"):
+                    client.request(method.upper(), re.sub(r"\{[^}]+\}", filler, path))
+                    route = selected[-1]
+                    if filler == "word" and route is None:  # an integer parameter: no route takes a word
+                        continue
+                    assert route is not None, (method, path, filler)
+                    # the route's own path (after its routers' prefixes), not another that also matches
+                    assert path.endswith(route.path), (method, path, filler, route.path)
+    assert len(selected) > 150
+
+
 def test_oversized_and_deeply_nested_json_are_4xx(client, accounts):
     user = accounts.user()
     big = {"name": "x", "description": "y" * (2 << 20)}

@@ -14,7 +14,8 @@ from fastapi import APIRouter, FastAPI
 from prometheus_client import CollectorRegistry
 
 from phenomvs.store import jsonlog
-from phenomvs.store.db import make_engine, session_factory
+from phenomvs.store.db import API_DB_CONCURRENCY, make_engine, session_factory
+from phenomvs.store.fastread import ConnectionPool, psycopg_conninfo
 from phenomvs.store.settings import ServiceSettings
 from phenomvs.store.storage import open_storage
 from phenomvs_api import errors, retention
@@ -62,6 +63,9 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         engine = make_engine(settings.database_url)
         app.state.engine = engine
         app.state.sessions = session_factory(engine)
+        # The status poll's own connections on PostgreSQL (prepared SQL, autocommit); None: the ORM path.
+        conninfo = psycopg_conninfo(settings.database_url)
+        app.state.fast_reads = None if conninfo is None else ConnectionPool(conninfo, API_DB_CONCURRENCY)
         # Background work of the API process: webhook deliveries, the sweep of stale chunked uploads, and
         # the retention policies of the projects.
         background = [asyncio.create_task(uploads.sweeper_task(app)), asyncio.create_task(retention.retention_task(app))]
@@ -74,6 +78,8 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
                 task.cancel()
                 with suppress(asyncio.CancelledError):
                     await task
+            if app.state.fast_reads is not None:
+                app.state.fast_reads.close()
             engine.dispose()
 
     app = FastAPI(title="PhenoMVS", version="1", description=DESCRIPTION, lifespan=lifespan,
@@ -89,7 +95,10 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     app.include_router(metrics.router)
     api = APIRouter(prefix=API_PREFIX)
     api.include_router(health.router)
-    for module in (keys, projects, members, plants, captures, jobs, artifacts, observations, environment, growth,
+    # Jobs and results first: a request is matched against the routes in this order (FastAPI walks them one by
+    # one), and the job-status poll and the plant series are what dashboards ask for most; no two routes of
+    # these modules answer the same path (test_api_core.py: each route is reached by its own path).
+    for module in (jobs, observations, keys, projects, members, plants, captures, artifacts, environment, growth,
                    validation, uploads, events, webhooks):
         api.include_router(module.router)
     app.include_router(api)

@@ -19,6 +19,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from phenomvs.store import auth
 from phenomvs.store.access import ProjectAccess, key_project_access, project_access
 from phenomvs.store.db import API_DB_CONCURRENCY
+from phenomvs.store.fastread import ConnectionPool
 from phenomvs.store.models import ApiKey, Role, User
 from phenomvs.store.settings import ServiceSettings
 from phenomvs.store.storage import Storage
@@ -31,11 +32,16 @@ def settings(request: Request) -> ServiceSettings:
     return request.app.state.settings
 
 
+def fast_reads(request: Request) -> ConnectionPool | None:
+    """The pool of :mod:`phenomvs.store.fastread` (PostgreSQL only), else None."""
+    return getattr(request.app.state, "fast_reads", None)
+
+
 def storage(request: Request) -> Storage:
     return request.app.state.storage
 
 
-def _gate(request: Request) -> asyncio.Semaphore:
+def db_gate(request: Request) -> asyncio.Semaphore:
     """The app's session gate on the running event loop (a test may drive one app from several loops)."""
     gates = getattr(request.app.state, "db_gates", None)
     if gates is None:
@@ -53,7 +59,7 @@ async def gated_session(request: Request) -> AsyncIterator[Session]:
     The session is closed on the event loop, not in a worker thread. Use it directly (not through
     :data:`DB`) where a route must not hold a session the whole request, as the uploads while a body streams.
     """
-    async with _gate(request):
+    async with db_gate(request):
         factory: sessionmaker[Session] = request.app.state.sessions
         db = factory()
         try:
@@ -93,12 +99,12 @@ class Caller:
     key: ApiKey
 
 
-def _unknown_key() -> ApiError:
+def unknown_key() -> ApiError:
     return ApiError(401, "unauthorized", "the API key is unknown or revoked",
                     headers={"WWW-Authenticate": 'Bearer error="invalid_token"'})
 
 
-def _required_key(request: Request) -> str:
+def required_key(request: Request) -> str:
     presented = _presented_key(request)
     if not presented:
         raise ApiError(401, "unauthorized", "an API key is needed: send 'Authorization: Bearer <key>'",
@@ -123,9 +129,9 @@ def caller(request: Request, db: DB) -> Caller:
     known = getattr(request.state, "caller", None)
     if known is not None:
         return known
-    key = auth.authenticate(db, _required_key(request))
+    key = auth.authenticate(db, required_key(request))
     if key is None:
-        raise _unknown_key()
+        raise unknown_key()
     return _remember(request, db, key)
 
 
@@ -134,9 +140,9 @@ def caller_access(request: Request, db: Session, project_id: int, needed: Role) 
     known = getattr(request.state, "caller", None)
     if known is not None:
         return project_access(db, known.user, project_id, needed)
-    found = key_project_access(db, _required_key(request), project_id, needed)
+    found = key_project_access(db, required_key(request), project_id, needed)
     if found is None:
-        raise _unknown_key()
+        raise unknown_key()
     key, access = found
     _remember(request, db, key)
     return access

@@ -10,6 +10,7 @@ import errno
 import logging
 from typing import Any
 
+import psycopg
 from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
@@ -147,16 +148,19 @@ def install(app: FastAPI) -> None:
         return error_response(409, "conflict", "this conflicts with an existing object (a name or code "
                               "already taken, or an object changed meanwhile)")
 
+    # The ORM's errors wrap the driver's (``exc.orig``); the fast reads (phenomvs.store.fastread) raise psycopg's own.
     @app.exception_handler(DataError)
-    async def _out_of_range(request: Request, exc: DataError) -> JSONResponse:
+    @app.exception_handler(psycopg.DataError)
+    async def _out_of_range(request: Request, exc: DataError | psycopg.DataError) -> JSONResponse:
         # Postgres refuses a value its column cannot hold (an id past 2^31, a text past its length): bad input.
-        log.info("data error: %s", " ".join(str(exc.orig).split())[:300])
+        log.info("data error: %s", " ".join(str(getattr(exc, "orig", exc)).split())[:300])
         return error_response(422, "out_of_range", "a value is out of range (a number too large for an id or "
                               "a count, or a text too long)")
 
     @app.exception_handler(OperationalError)
-    async def _database_down(request: Request, exc: OperationalError) -> JSONResponse:
-        log.error("database error: %s", " ".join(str(exc.orig).split())[:300])
+    @app.exception_handler(psycopg.OperationalError)
+    async def _database_down(request: Request, exc: OperationalError | psycopg.OperationalError) -> JSONResponse:
+        log.error("database error: %s", " ".join(str(getattr(exc, "orig", exc)).split())[:300])
         return error_response(503, "unavailable", "the database is unavailable; try again shortly",
                               headers={"Retry-After": "5"})
 

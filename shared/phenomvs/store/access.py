@@ -90,12 +90,17 @@ def key_project_access(session: Session, key: str, project_id: int,
 def grant(project: Project | None, user: User, role: Role | None, project_id: int, needed: Role) -> ProjectAccess:
     """``ProjectAccess`` when the project exists and ``role`` is at least ``needed``; else NotFound (no
     project, or not a member: the two must look alike) or Forbidden (a member whose role is too low)."""
-    if project is None or role is None:
+    check_role(project is not None, role, project_id, needed)
+    return ProjectAccess(project, user, role)
+
+
+def check_role(project_found: bool, role: Role | None, project_id: int, needed: Role) -> None:
+    """NotFound unless the project was found and the caller has a role in it (the two must look alike to a
+    non-member), Forbidden when that role is below ``needed``; :func:`grant` without the objects."""
+    if not project_found or role is None:
         raise NotFound(f"project {project_id} not found")
-    access = ProjectAccess(project, user, role)
-    if not access.at_least(needed):
+    if ROLE_RANK[role] < ROLE_RANK[needed]:
         raise Forbidden(f"this needs the {needed.value} role in project {project_id}; you are {role.value}")
-    return access
 
 
 def get_in_project(session: Session, model: type[T], object_id: int, project_id: int, what: str) -> T:

@@ -12,7 +12,7 @@ import enum
 import math
 from datetime import datetime, timedelta, timezone
 
-from sqlalchemy import delete, select
+from sqlalchemy import delete, func, select
 from sqlalchemy.orm import Session
 
 from phenomvs.store.models import Artifact, Job, JobState, Observation, utcnow
@@ -45,6 +45,19 @@ def next_stage(job: Job) -> str | None:
         if (job.stage_progress or {}).get(stage, 0) < 100:
             return stage
     return None
+
+
+def waiting_queue(job: Job) -> str:
+    """The queue of the stage the job runs next (the ``queue`` column can lag behind while a worker advances)."""
+    return queue_for(job.current_stage or next_stage(job) or job.stages[0])
+
+
+def queue_position(session: Session, job: Job) -> int | None:
+    """Queued jobs ahead of ``job`` in :func:`waiting_queue`; None unless it is queued itself."""
+    if job.state != JobState.queued:
+        return None
+    return session.scalar(select(func.count()).select_from(Job).where(
+        Job.state == JobState.queued, Job.queue == waiting_queue(job), Job.id < job.id))
 
 
 def log(job: Job, message: str, level: str = "info", **fields) -> None:

@@ -13,13 +13,27 @@ goes the Python way (:func:`observation_rows`, :func:`group_series`); both give 
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from datetime import datetime
 
-from sqlalchemy import ARRAY, ColumnElement, Text, cast, func, literal, select
+from sqlalchemy import (
+    ARRAY,
+    ColumnElement,
+    DateTime,
+    Integer,
+    Select,
+    Text,
+    any_,
+    bindparam,
+    cast,
+    func,
+    literal,
+    select,
+)
 from sqlalchemy.dialects.postgresql import aggregate_order_by, array_agg
 from sqlalchemy.orm import Session
 
@@ -41,10 +55,14 @@ class SeriesQuery:
     end: datetime | None = None  # inclusive
 
 
-def _conditions(query: SeriesQuery) -> list[ColumnElement[bool]]:
-    """The WHERE clauses of ``query`` on the observations table."""
+def _check_range(query: SeriesQuery) -> None:
     if query.start and query.end and as_utc(query.start) > as_utc(query.end):
         raise PhenoMVSError("'from' is later than 'to'")
+
+
+def _conditions(query: SeriesQuery) -> list[ColumnElement[bool]]:
+    """The WHERE clauses of ``query`` on the observations table."""
+    _check_range(query)
     o = Observation.__table__.c
     conditions = [o.project_id == query.project_id]
     if query.plant_ids is not None:
@@ -123,11 +141,41 @@ def series_json(session: Session, query: SeriesQuery, max_rows: int = MAX_ROWS) 
             for point in item["points"]:
                 point["captured_at"] = iso_utc(point["captured_at"])
         series = [json.dumps(item, separators=(",", ":")) for item in grouped]
-    return f'{{"project_id":{int(query.project_id)},"series":[{",".join(series)}]}}'.encode()
+    return series_document(query.project_id, series)
 
 
 def _postgres_series(session: Session, query: SeriesQuery, max_rows: int) -> list[str]:
-    """Each series as a JSON text, built by PostgreSQL (see the module's docstring).
+    """Each series as a JSON text, built by PostgreSQL (see the module's docstring and :func:`postgres_series_statement`)."""
+    rows = session.execute(postgres_series_statement(*series_shape(query)), series_parameters(query)).all()
+    return series_texts(rows, max_rows)
+
+
+def series_texts(rows: Iterable[tuple[str, int]], max_rows: int = MAX_ROWS) -> list[str]:
+    """The JSON texts of the rows of :func:`postgres_series_statement`; PhenoMVSError past ``max_rows`` values."""
+    rows = list(rows)
+    # Counted in the same pass, not before it: a second scan would cost more than the rare refusal.
+    if sum(count for _, count in rows) > max_rows:
+        raise _too_many(max_rows)
+    return [text for text, _ in rows]
+
+
+def series_shape(query: SeriesQuery) -> tuple[bool, bool, bool, bool]:
+    """Which filters ``query`` has (plants, traits, start, end): the statement's shape."""
+    return query.plant_ids is not None, query.traits is not None, query.start is not None, query.end is not None
+
+
+def series_parameters(query: SeriesQuery) -> dict:
+    """The named parameters of :func:`postgres_series_statement` for ``query``."""
+    _check_range(query)
+    return {"project_id": query.project_id, "plant_ids": list(query.plant_ids or ()),
+            "traits": list(query.traits or ()), "start": query.start and as_utc(query.start),
+            "end": query.end and as_utc(query.end)}
+
+
+@functools.lru_cache(maxsize=16)
+def postgres_series_statement(plants: bool, traits: bool, start: bool, end: bool) -> Select:
+    """The series statement of one shape (:func:`series_shape`), its values in named parameters
+    (:func:`series_parameters`): one statement, and one plan, for every query of that shape.
 
     The texts are put together with ``format`` rather than ``json_build_object``: the JSON functions cost
     twice as much per point, and only the strings (plant code, trait, unit) need JSON's escaping. Numbers
@@ -135,6 +183,15 @@ def _postgres_series(session: Session, query: SeriesQuery, max_rows: int) -> lis
     UTC time (ISO 8601, fraction only when there is one, trailing zeros dropped, as :func:`iso_utc`).
     """
     o = Observation.__table__.c
+    conditions = [o.project_id == bindparam("project_id", type_=Integer)]
+    if plants:
+        conditions.append(o.plant_id == any_(bindparam("plant_ids", type_=ARRAY(Integer))))
+    if traits:
+        conditions.append(o.trait == any_(bindparam("traits", type_=ARRAY(Text))))
+    if start:
+        conditions.append(o.captured_at >= bindparam("start", type_=DateTime(timezone=True)))
+    if end:
+        conditions.append(o.captured_at <= bindparam("end", type_=DateTime(timezone=True)))
     in_time = (o.captured_at, o.id)
     as_json = func.to_json  # a string's JSON text, quotes and escapes included
     utc = func.to_json(func.timezone("UTC", o.captured_at)).op("#>>", return_type=Text)(literal([], ARRAY(Text)))
@@ -144,12 +201,12 @@ def _postgres_series(session: Session, query: SeriesQuery, max_rows: int) -> lis
     document = func.format('{"plant_id":%s,"plant_code":%s,"trait":%s,"element":%s,"unit":%s,"points":[%s]}',
                            o.plant_id, as_json(Plant.code), as_json(o.trait), o.element, as_json(unit),
                            func.string_agg(point, aggregate_order_by(literal(","), *in_time)))
-    statement = (select(document, func.count()).select_from(Observation.__table__)
-                 .join(Plant, Plant.id == o.plant_id).where(*_conditions(query))
-                 .group_by(o.plant_id, Plant.code, o.trait, o.element)
-                 .order_by(o.plant_id, o.trait, o.element))
-    rows = session.execute(statement).all()
-    # Counted in the same pass, not before it: a second scan would cost more than the rare refusal.
-    if sum(count for _, count in rows) > max_rows:
-        raise _too_many(max_rows)
-    return [text for text, _ in rows]
+    return (select(document, func.count()).select_from(Observation.__table__)
+            .join(Plant, Plant.id == o.plant_id).where(*conditions)
+            .group_by(o.plant_id, Plant.code, o.trait, o.element)
+            .order_by(o.plant_id, o.trait, o.element))
+
+
+def series_document(project_id: int, series: list[str]) -> bytes:
+    """The JSON document of :func:`series_json` from its series' texts."""
+    return f'{{"project_id":{int(project_id)},"series":[{",".join(series)}]}}'.encode()

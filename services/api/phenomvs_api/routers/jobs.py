@@ -7,17 +7,32 @@ from datetime import datetime, timezone
 from typing import Annotated
 
 from fastapi import APIRouter, Query, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.encoders import jsonable_encoder
 from fastapi.responses import JSONResponse, Response
-from sqlalchemy import func, select
+from sqlalchemy import select
 
 from phenomvs.errors import PhenoMVSError
 from phenomvs.pipeline.jobs import JOB_STAGES, check_stages, default_stages, options_schema, parse_options
 from phenomvs.store import jobs as lifecycle
 from phenomvs.store.access import Conflict, get_in_project
+from phenomvs.store.fastread import read_job_status
 from phenomvs.store.models import Artifact, Capture, Job, JobState, Role
 from phenomvs.store.queue import queue_for
-from phenomvs_api.deps import DB, CurrentCaller, Member, Paging, Viewer, in_one_trip, paginate, settings
+from phenomvs_api.deps import (
+    DB,
+    CurrentCaller,
+    Member,
+    Paging,
+    Viewer,
+    db_gate,
+    fast_reads,
+    in_one_trip,
+    paginate,
+    required_key,
+    settings,
+    unknown_key,
+)
 from phenomvs_api.errors import ApiError, responses
 from phenomvs_api.idempotency import Idempotency, created, idempotency, request_digest
 from phenomvs_api.schemas import JobCreate, JobOut, OptionsOut, Page, Rerun, StageOut
@@ -32,21 +47,17 @@ def _now() -> datetime:
     return datetime.now(timezone.utc)
 
 
-def job_out(db, job: Job, log_lines: int = LOG_TAIL) -> JobOut:
+def job_out(job: Job, position: int | None, log_lines: int = LOG_TAIL) -> JobOut:
+    """The answer for ``job`` (a Job, or an object with its attributes), ``position`` queued jobs ahead of it."""
     stage_progress, stage_seconds = job.stage_progress or {}, job.stage_seconds or {}
-    position = None
-    # The queue of the stage that runs next (the column can lag behind while the worker advances).
-    queue = queue_for(job.current_stage or lifecycle.next_stage(job) or job.stages[0])
-    if job.state == JobState.queued:
-        position = db.scalar(select(func.count()).select_from(Job).where(
-            Job.state == JobState.queued, Job.queue == queue, Job.id < job.id))
     return JobOut(
         id=job.id, project_id=job.project_id, capture_id=job.capture_id, state=job.state,
         stages=[StageOut(name=s, queue=queue_for(s), percent=float(stage_progress.get(s, 0.0)),
                          seconds=stage_seconds.get(s)) for s in job.stages],
-        current_stage=job.current_stage, percent=float(job.progress or 0.0), queue=queue, queue_position=position,
-        options=job.options or {}, attempts=job.attempts or 0, cancel_requested=bool(job.cancel_requested),
-        error=job.error, log=list(job.log or [])[-log_lines:] if log_lines else [], created_by=job.created_by,
+        current_stage=job.current_stage, percent=float(job.progress or 0.0), queue=lifecycle.waiting_queue(job),
+        queue_position=position, options=job.options or {}, attempts=job.attempts or 0,
+        cancel_requested=bool(job.cancel_requested), error=job.error,
+        log=list(job.log or [])[-log_lines:] if log_lines else [], created_by=job.created_by,
         created_at=job.created_at, started_at=job.started_at, finished_at=job.finished_at, updated_at=job.updated_at)
 
 
@@ -114,7 +125,7 @@ def create_job(project_id: int, body: JobCreate, request: Request, access: Membe
     lifecycle.log(job, "job created", stages=stages, by=access.user.id)
     db.add(job)
     db.flush()
-    answer = created(202, job_out(db, job), idem, _location(job))
+    answer = created(202, job_out(job, lifecycle.queue_position(db, job)), idem, _location(job))
     db.commit()
     enqueue(request, db, job, idem)
     return answer
@@ -130,23 +141,38 @@ def list_jobs(access: Viewer, db: DB, page: Paging,
     if capture_id is not None:
         statement = statement.where(Job.capture_id == capture_id)
     rows, cursor = paginate(db, statement, Job.id, page, newest_first=True)
-    return Page(items=[job_out(db, j, log_lines=0) for j in rows], next_cursor=cursor)
+    return Page(items=[job_out(j, lifecycle.queue_position(db, j), log_lines=0) for j in rows], next_cursor=cursor)
 
 
 @router.get("/projects/{project_id}/jobs/{job_id}", summary="Get a job: state, stages, percent, queue position, "
             "log tail, error", response_model=JobOut, responses=responses(403))
 async def get_job(project_id: int, job_id: int, request: Request,
                   log: Annotated[int, Query(ge=0, le=1000, description="log entries to include")] = LOG_TAIL):
-    # The status poll, the API's hottest route (dashboards poll every job every few seconds): the role
+    # The status poll, the API's hottest route (dashboards poll every job every few seconds). On PostgreSQL the
+    # key, the role and the job come in one prepared statement (phenomvs.store.fastread); elsewhere the role
     # check (what `Viewer` does), the job and its JSON in one worker-thread trip.
-    def read(db, access) -> str:
-        return job_out(db, get_in_project(db, Job, job_id, access.project.id, "job"), log).model_dump_json()
+    pool = fast_reads(request)
+    if pool is not None:
+        def read_fast() -> str | None:
+            job = read_job_status(pool, required_key(request), project_id, job_id)
+            return None if job is None else job_out(job, job.queue_position, log).model_dump_json()
 
-    return Response(await in_one_trip(request, project_id, Role.viewer, read), media_type="application/json")
+        async with db_gate(request):
+            body = await run_in_threadpool(read_fast)
+        if body is None:
+            raise unknown_key()
+    else:
+        def read(db, access) -> str:
+            job = get_in_project(db, Job, job_id, access.project.id, "job")
+            return job_out(job, lifecycle.queue_position(db, job), log).model_dump_json()
+
+        body = await in_one_trip(request, project_id, Role.viewer, read)
+    return Response(body, media_type="application/json")
 
 
 def _accepted(db, job: Job) -> JSONResponse:
-    return JSONResponse(jsonable_encoder(job_out(db, job)), status_code=202, headers={"Location": _location(job)})
+    return JSONResponse(jsonable_encoder(job_out(job, lifecycle.queue_position(db, job))), status_code=202,
+                        headers={"Location": _location(job)})
 
 
 @router.post("/projects/{project_id}/jobs/{job_id}/cancel", status_code=202, response_model=JobOut,

@@ -8,16 +8,18 @@ from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import StreamingResponse
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from phenomvs.errors import PhenoMVSError
 from phenomvs.store.access import NotFound, ProjectAccess, get_in_project
+from phenomvs.store.fastread import read_plant_series
 from phenomvs.store.models import Artifact, Job, Observation, Plant, Role
 from phenomvs.store.series import SeriesQuery, csv_lines, observation_rows, series_json
 from phenomvs.traits.result import TRAIT_KEYS
-from phenomvs_api.deps import DB, Viewer, in_one_trip, storage
+from phenomvs_api.deps import DB, Viewer, db_gate, fast_reads, in_one_trip, required_key, storage, unknown_key
 from phenomvs_api.errors import responses
 from phenomvs_api.schemas import SeriesOut
 
@@ -47,13 +49,17 @@ def job_traits(job_id: int, request: Request, access: Viewer, db: DB):
         raise NotFound(f"the traits file of job {job.id} is missing or unreadable") from None
 
 
+def _known_trait(trait: str) -> bool:
+    """A trait of TRAITS.md, or a field of one (``leaves.length``)."""
+    return trait in TRAIT_KEYS or trait.split(".", 1)[0] in TRAIT_KEYS
+
+
 def _check_traits(db, project_id: int, traits: list[str] | None) -> tuple[str, ...] | None:
     """Refuse a trait that neither TRAITS.md nor this project's observations know (a typo, most likely)."""
     if not traits:
         return None
     for trait in traits:
-        known = trait in TRAIT_KEYS or trait.split(".", 1)[0] in TRAIT_KEYS
-        if not known and db.scalar(select(Observation.id).where(Observation.project_id == project_id,
+        if not _known_trait(trait) and db.scalar(select(Observation.id).where(Observation.project_id == project_id,
                                                                 Observation.trait == trait).limit(1)) is None:
             raise PhenoMVSError(f"unknown trait {trait!r}; traits are {', '.join(TRAIT_KEYS)}")
     return tuple(traits)
@@ -91,7 +97,19 @@ def _read_series(request: Request, fmt: str | None, query_of: Callable[[Session,
             response_model=SeriesOut, responses=_CSV_RESPONSE)
 async def plant_series(project_id: int, plant_id: int, request: Request, trait: TraitParam = None,
                        from_: FromParam = None, to: ToParam = None, format: FormatParam = None):
-    # Polled by dashboards beside the job status: the role check and the query in one worker-thread trip.
+    # Polled by dashboards beside the job status. On PostgreSQL, for JSON of TRAITS.md's traits, the key, role and
+    # plant in one prepared statement and the series in a second (phenomvs.store.fastread); else the role check
+    # and the query in one worker-thread trip.
+    pool = fast_reads(request)
+    if pool is not None and not _wants_csv(request, format) and all(_known_trait(t) for t in trait or ()):
+        query = SeriesQuery(project_id, traits=tuple(trait) if trait else None, start=from_, end=to)
+        async with db_gate(request):
+            body = await run_in_threadpool(read_plant_series, pool, required_key(request), project_id, plant_id,
+                                           query)
+        if body is None:
+            raise unknown_key()
+        return Response(body, media_type="application/json")
+
     def query_of(db: Session, access: ProjectAccess) -> SeriesQuery:
         plant = get_in_project(db, Plant, plant_id, access.project.id, "plant")
         return SeriesQuery(access.project.id, plant_ids=(plant.id,),
