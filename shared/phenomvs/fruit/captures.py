@@ -31,6 +31,8 @@ from phenomvs.fruit.shape import feret_diameters, fit_sphere
 #: ``Registration.method`` of the candidates: the grid of protocol poses, the general feature match.
 POSE_GRID_METHOD = "fruit-poses"
 FEATURE_METHOD = "fpfh-ransac"
+#: How far (in point spacings of the fixed cloud) the final, full-resolution ICP looks for a partner.
+FINE_REACH = 6.0
 
 
 def fruit_voxel(fixed: np.ndarray, moving: np.ndarray, fraction: float = 1.0 / 25.0) -> float:
@@ -100,12 +102,36 @@ def register_captures(moving: np.ndarray, fixed: np.ndarray, *, pairs: np.ndarra
             best, best_score, best_method = refined, score, method
     assert best is not None
     best.method = f"{best_method}+icp"  # the candidate that won, refined by ICP
+    best.transform = refine_at_full_resolution(moving, fixed, best.transform)
+    thinned = np.asarray(_down(moving, 0.5 * best.voxel).points)  # the fit reported as register_clouds reports it
+    best.fitness, best.inlier_rmse, best.correspondences, best.score = overlap_score(
+        thinned @ best.transform[:3, :3].T + best.transform[:3, 3], full_tree, best.threshold)
     if best.fitness < min_fitness or best.inlier_rmse > max_rmse_ratio * best.threshold:
         raise RegistrationError(
             f"the two captures could not be registered (fitness {best.fitness:.2f}, inlier RMSE "
             f"{1000 * best.inlier_rmse:.2f} mm at a {1000 * best.threshold:.1f} mm inlier distance): check that both "
             f"show the same fruit, or give three or more corresponding points with --pairs")
     return best
+
+
+def refine_at_full_resolution(moving: np.ndarray, fixed: np.ndarray, transform: np.ndarray,
+                              reach: float = FINE_REACH) -> np.ndarray:
+    """``transform`` (4, 4) of ``moving`` onto ``fixed`` refined by point-to-plane ICP on all their points,
+    within ``reach`` then ``reach / 2`` point spacings of the fixed cloud.
+
+    :func:`register_clouds` polishes on clouds thinned to half its voxel (about a millimetre on a fruit) and
+    counts as inliers points within a voxel: there B's overlap with A sat 0.3-0.7 mm off A's surface, and
+    B's underside, which A does not see and so nothing held, 1-1.8 mm outside the true fruit; its convex hull
+    (the fruit's volume) came out 4.7 % too large on the test fruit of ``tests/test_fruit_photos.py``. On
+    every point, within a few spacings, B's overlap lies on A's surface to a tenth of a millimetre.
+    """
+    spacing = median_spacing(fixed)
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(fixed, dtype=np.float64)))
+    target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=6.0 * spacing, max_nn=30))
+    tree, normals = cKDTree(fixed), np.asarray(target.normals)
+    for distance in (reach * spacing, 0.5 * reach * spacing):
+        transform = point_to_plane_icp(moving, tree, normals, transform, distance, iterations=15)
+    return transform
 
 
 def mutual_score(moved: np.ndarray, fixed: np.ndarray, fixed_tree: cKDTree, threshold: float) -> float:
