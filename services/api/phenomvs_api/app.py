@@ -63,7 +63,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         engine = make_engine(settings.database_url)
         app.state.engine = engine
         app.state.sessions = session_factory(engine)
-        # The status poll's own connections on PostgreSQL (prepared SQL, autocommit); None: the ORM path.
+        # The polled reads' own connections on PostgreSQL (store.fastread: prepared SQL); None: the ORM path.
         conninfo = psycopg_conninfo(settings.database_url)
         app.state.fast_reads = None if conninfo is None else ConnectionPool(conninfo, API_DB_CONCURRENCY)
         # Background work of the API process: webhook deliveries, the sweep of stale chunked uploads, and

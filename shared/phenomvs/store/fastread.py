@@ -51,7 +51,6 @@ JOB_COLUMNS = ("id", "project_id", "capture_id", "state", "stages", "options", "
                "created_at", "started_at", "finished_at", "updated_at")
 
 
-
 def _access_sql(columns: str = "", target: str = "") -> str:
     """The key, its user's superuser flag, the project and the role, with ``columns`` of a ``target`` join."""
     return f"""
