@@ -133,13 +133,15 @@ def test_a_pooled_connection_killed_under_the_pool_is_replaced(world, jobs, pool
 
 
 def fast_then_orm(client, paths: list[str], headers: dict):
-    """``(status, JSON)`` of each GET through the fast reads, checked to run no ORM statement and to equal the ORM
+    """``(status, JSON)`` of each GET through the fast reads, checked to run no ORM request and to equal the ORM
     path's answers (the same app with its pool taken away); and the answer to the first path with an unknown key."""
     client.get(paths[0], headers=headers)  # last_used_at written once a minute: not in the compared reads
     with counted_statements(client.app.state.engine) as statements:
         fast = [(r.status_code, r.json()) for r in (client.get(p, headers=headers) for p in paths)]
         unknown = client.get(paths[0], headers={"Authorization": "Bearer pmv_nonsense"})
-    assert statements == []
+    # Every request the ORM serves starts by reading the key; the app's own background sweeps (retention,
+    # idempotency records) share the engine and may run meanwhile, so only the key reads are counted.
+    assert [s for s in statements if "api_keys" in s] == []
     pool, client.app.state.fast_reads = client.app.state.fast_reads, None
     try:
         orm = [(r.status_code, r.json()) for r in (client.get(p, headers=headers) for p in paths)]
