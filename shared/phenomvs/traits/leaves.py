@@ -42,6 +42,9 @@ SHEET_SHARE = 0.01
 #: ... but a piece of this many points is blade whatever its share (a leaflet cut off by a hole): strays
 #: come one or two together.
 SHEET_POINTS = 4
+#: ... and a small piece within this many median point spacings of the larger ones is the blade's own sparse
+#: patch (the density of a cloud is uneven): strays lie farther off.
+SHEET_REACH = 6.0
 #: Triangles with an edge longer than this many local point spacings are holes or outside the blade.
 EDGE_FACTOR = 5.0
 
@@ -256,7 +259,8 @@ def blade_area(pts: np.ndarray) -> float:
 
 
 def _in_sheets(pts: np.ndarray, share: float = SHEET_SHARE) -> np.ndarray:
-    """Points (N,) in pieces of the blade's neighbour graph holding at least ``share`` of its points.
+    """Points (N,) in pieces of the blade's neighbour graph holding at least ``share`` of its points, or lying
+    within SHEET_REACH point spacings of such pieces.
 
     Stray points (reconstruction outliers, a few stem points) lie apart
     from the blades: their nearest-neighbour spacing is large, so the
@@ -268,7 +272,15 @@ def _in_sheets(pts: np.ndarray, share: float = SHEET_SHARE) -> np.ndarray:
     graph = knn_graph(pts, 6, max_edge="spacing")
     _, piece = connected_components(graph, directed=False)
     size = np.bincount(piece)
-    return size[piece] >= min(max(share * len(pts), 3), SHEET_POINTS)
+    kept = size[piece] >= min(max(share * len(pts), 3), SHEET_POINTS)
+    if kept.all() or not kept.any():
+        return kept
+    # Dropping every small piece dropped the sparse patches of real blades too: on the grown twin of
+    # tests/test_organs.py the blade areas came out 9.7 % short on average (8.1 % with no pieces dropped).
+    spacing = float(np.median(cKDTree(pts).query(pts, k=2)[0][:, 1]))
+    near, _ = cKDTree(pts[kept]).query(pts[~kept], distance_upper_bound=SHEET_REACH * spacing)
+    kept[np.flatnonzero(~kept)[np.isfinite(near)]] = True
+    return kept
 
 
 def _linear_mask(pts: np.ndarray) -> np.ndarray:
