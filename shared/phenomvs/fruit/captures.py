@@ -102,7 +102,7 @@ def register_captures(moving: np.ndarray, fixed: np.ndarray, *, pairs: np.ndarra
             best, best_score, best_method = refined, score, method
     assert best is not None
     best.method = f"{best_method}+icp"  # the candidate that won, refined by ICP
-    best.transform = refine_at_full_resolution(moving, fixed, best.transform)
+    best.transform = refine_at_full_resolution(moving, fixed, best.transform, tree=full_tree)
     thinned = np.asarray(_down(moving, 0.5 * best.voxel).points)  # the fit reported as register_clouds reports it
     best.fitness, best.inlier_rmse, best.correspondences, best.score = overlap_score(
         thinned @ best.transform[:3, :3].T + best.transform[:3, 3], full_tree, best.threshold)
@@ -115,7 +115,7 @@ def register_captures(moving: np.ndarray, fixed: np.ndarray, *, pairs: np.ndarra
 
 
 def refine_at_full_resolution(moving: np.ndarray, fixed: np.ndarray, transform: np.ndarray,
-                              reach: float = FINE_REACH) -> np.ndarray:
+                              reach: float = FINE_REACH, tree: cKDTree | None = None) -> np.ndarray:
     """``transform`` (4, 4) of ``moving`` onto ``fixed`` refined by point-to-plane ICP on all their points,
     within ``reach`` then ``reach / 2`` point spacings of the fixed cloud.
 
@@ -124,11 +124,12 @@ def refine_at_full_resolution(moving: np.ndarray, fixed: np.ndarray, transform: 
     B's underside, which A does not see and so nothing held, 1-1.8 mm outside the true fruit; its convex hull
     (the fruit's volume) came out 4.7 % too large on the test fruit of ``tests/test_fruit_photos.py``. On
     every point, within a few spacings, B's overlap lies on A's surface to a tenth of a millimetre.
+    ``tree``: a KD-tree of ``fixed`` already built, else one is.
     """
     spacing = median_spacing(fixed)
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(fixed, dtype=np.float64)))
     target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=6.0 * spacing, max_nn=30))
-    tree, normals = cKDTree(fixed), np.asarray(target.normals)
+    tree, normals = tree if tree is not None else cKDTree(fixed), np.asarray(target.normals)
     for distance in (reach * spacing, 0.5 * reach * spacing):
         transform = point_to_plane_icp(moving, tree, normals, transform, distance, iterations=15)
     return transform

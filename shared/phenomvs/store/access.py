@@ -40,9 +40,6 @@ class ProjectAccess:
     user: User
     role: Role
 
-    def at_least(self, role: Role) -> bool:
-        return ROLE_RANK[self.role] >= ROLE_RANK[role]
-
 
 def user_role(session: Session, user: User, project_id: int) -> Role | None:
     """The role of ``user`` in the project (admin for superusers), None when not a member."""

@@ -148,15 +148,13 @@ class ConnectionPool:
         else:
             connection.close()
 
-    def _drain(self) -> int:
-        """Close every idle connection; how many there were."""
-        closed = 0
+    def _drain(self) -> None:
+        """Close every idle connection."""
         while True:
             try:
                 self._idle.get_nowait().close()
             except queue.Empty:
-                return closed
-            closed += 1
+                return
 
     def close(self) -> None:
         with self._lock:
