@@ -11,25 +11,25 @@ import pytest
 
 pytestmark = pytest.mark.slow
 
-MARKER_SIDE = 0.08  # at 640 px the sheet's 40 mm markers are ~15 px wide: too small to find reliably
+
+def marker_side_and_floor(capture) -> tuple[float, float]:
+    """The rendered capture's marker side and the height of the floor its markers lie on (m)."""
+    rendered = json.loads((capture / "cameras.json").read_text())
+    return rendered["spec"]["marker_size"], rendered["floor_z"]
 
 
 @pytest.fixture(scope="module")
-def processed(tmp_path_factory):
-    pytest.importorskip("phenomvs.synth.photos")
+def processed(ring_twin, tmp_path_factory):
     from phenomvs.cli import main
-    from phenomvs.synth import make_twin
-    from phenomvs.synth.photos import CaptureSpec, render_capture
 
-    root = tmp_path_factory.mktemp("twin_capture")
-    twin = make_twin(4, 1, n_points=20_000)
-    render_capture(twin, root / "capture", CaptureSpec(n_photos=30, width=640, ring_count=2, marker_size=MARKER_SIDE))
-    floor_z = json.loads((root / "capture" / "cameras.json").read_text())["floor_z"]
-    status = main(["process", str(root / "capture" / "images"), "--out", str(root / "out"), "--quiet",
-                   "--working-size", "640", "--dense-size", "640", "--marker-size-mm", str(MARKER_SIDE * 1000),
+    _, capture = ring_twin
+    out = tmp_path_factory.mktemp("twin_capture") / "out"
+    marker_side, floor_z = marker_side_and_floor(capture)
+    status = main(["process", str(capture / "images"), "--out", str(out), "--quiet",
+                   "--working-size", "640", "--dense-size", "640", "--marker-size-mm", str(marker_side * 1000),
                    "--marker-height-mm", str(floor_z * 1000)])
     assert status == 0
-    return root / "capture", root / "out"
+    return capture, out
 
 
 def test_all_photos_register_and_cameras_match(processed):
@@ -51,8 +51,33 @@ def test_dense_cloud_against_the_true_mesh(processed):
     cloud = read_cloud(out / "reconstruction" / "cloud.ply")
     assert cloud.colors is not None
     accuracy = cloud_accuracy(cloud.points, cameras["transform"], capture / "mesh.ply", capture / "cameras.json")
-    assert accuracy["chamfer"] < 0.003, accuracy
-    assert accuracy["f_score_5mm"] >= 0.8, accuracy
+    shown = _shown(accuracy | {"camera_max_error_over_radius": cameras["max_error_over_radius"]})
+    assert accuracy["chamfer"] < 0.003, shown
+    assert accuracy["f_score_5mm"] >= 0.8, shown
+
+
+def test_the_cloud_measure_finds_the_true_surface_exact_and_a_shifted_one_off(processed):
+    # The measure itself, on the capture's own mesh: points on the true surface (rays through every
+    # third pixel; the reference is cast through every second) are exact; the same points 4 mm too
+    # high are not; and half of them leave about half of the surface unseen.
+    import numpy as np
+
+    from phenomvs.reconstruct.twin_check import cloud_accuracy, visible_surface
+
+    capture, _ = processed
+    mesh, truth = capture / "mesh.ply", capture / "cameras.json"
+    surface = visible_surface(mesh, truth, step=3)
+    exact = cloud_accuracy(surface, np.eye(4), mesh, truth)
+    assert exact["median_error"] < 1e-4 and exact["chamfer"] < 0.001 and exact["f_score_5mm"] > 0.99, _shown(exact)
+    raised = cloud_accuracy(surface + [0.0, 0.0, 0.004], np.eye(4), mesh, truth)
+    assert 0.001 < raised["median_error"] < 0.0045 and raised["precision_3mm"] < 0.8, _shown(raised)
+    half = cloud_accuracy(surface[surface[:, 0] < np.median(surface[:, 0])], np.eye(4), mesh, truth)
+    assert half["precision_5mm"] > 0.99 and 0.4 < half["recall_5mm"] < 0.65, _shown(half)
+
+
+def _shown(accuracy: dict) -> str:
+    """Every entry of an accuracy dict on one line (pytest shortens a dict it shows)."""
+    return ", ".join(f"{k} {v:.5g}" if isinstance(v, float) else f"{k} {v}" for k, v in accuracy.items())
 
 
 def test_traits_from_the_reconstructed_cloud(processed):
@@ -75,8 +100,8 @@ def _rerun(processed, tmp_path, start_stage: str, **changes):
     capture, out = processed
     work = tmp_path / "rerun"
     shutil.copytree(out / "reconstruction", work)
-    floor_z = json.loads((capture / "cameras.json").read_text())["floor_z"]
-    options = ReconstructOptions(working_size=640, dense_size=640, marker_side=MARKER_SIDE, marker_height=floor_z,
+    marker_side, floor_z = marker_side_and_floor(capture)
+    options = ReconstructOptions(working_size=640, dense_size=640, marker_side=marker_side, marker_height=floor_z,
                                  dense="none", start_stage=start_stage, **changes)
     result = reconstruct(capture / "images", work, options)
     return result.report["summary"], camera_accuracy(result.cameras_path, capture / "cameras.json")

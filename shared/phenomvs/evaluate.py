@@ -119,6 +119,17 @@ class CloudDistances:
     def as_dict(self) -> dict:
         return asdict(self)
 
+    @classmethod
+    def from_distances(cls, a_to_b: np.ndarray, b_to_a: np.ndarray, threshold: float = 0.003) -> CloudDistances:
+        """The scores of A's distances to B (N,) and B's to A (M,), m: nearest points, or a surface's."""
+        a_to_b, b_to_a = np.asarray(a_to_b, dtype=float), np.asarray(b_to_a, dtype=float)
+        precision = float(np.mean(a_to_b <= threshold))
+        recall = float(np.mean(b_to_a <= threshold))
+        f_score = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
+        return cls(hausdorff=float(max(a_to_b.max(), b_to_a.max())),
+                   chamfer=float(0.5 * (a_to_b.mean() + b_to_a.mean())),
+                   precision=precision, recall=recall, f_score=f_score, threshold=threshold)
+
 
 def cloud_distances(a: np.ndarray, b: np.ndarray, threshold: float = 0.003) -> CloudDistances:
     """Hausdorff, Chamfer and F-score at ``threshold`` metres between (N, 3) and (M, 3) clouds."""
@@ -128,17 +139,7 @@ def cloud_distances(a: np.ndarray, b: np.ndarray, threshold: float = 0.003) -> C
         raise ValueError("both clouds need points")
     a_to_b, _ = cKDTree(b).query(a, k=1)
     b_to_a, _ = cKDTree(a).query(b, k=1)
-    precision = float(np.mean(a_to_b <= threshold))
-    recall = float(np.mean(b_to_a <= threshold))
-    f_score = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
-    return CloudDistances(
-        hausdorff=float(max(a_to_b.max(), b_to_a.max())),
-        chamfer=float(0.5 * (a_to_b.mean() + b_to_a.mean())),
-        precision=precision,
-        recall=recall,
-        f_score=f_score,
-        threshold=threshold,
-    )
+    return CloudDistances.from_distances(a_to_b, b_to_a, threshold)
 
 
 # ----------------------------------------------------------------------------- skeletons

@@ -153,16 +153,13 @@ def test_a_twin_cloud_goes_from_upload_to_traits_over_http(service, tmp_path):
 
 
 @pytest.mark.parametrize("backend", ["postgres-redis"], indirect=True)
-def test_a_twin_photo_capture_goes_from_upload_to_traits_over_http(service, tmp_path):
+def test_a_twin_photo_capture_goes_from_upload_to_traits_over_http(service, ring_twin):
     """The photo path: 30 rendered photos in two rings, uploaded in one request, reconstructed and measured."""
-    from phenomvs.synth.photos import CaptureSpec, render_capture
-
     url, key = service
     api = httpx.Client(base_url=f"{url}/api/v1", headers={"Authorization": f"Bearer {key}"}, timeout=60)
-    twin = make_twin(4, 1, n_points=20_000)
-    render_capture(twin, tmp_path / "capture", CaptureSpec(n_photos=30, width=640, ring_count=2, marker_size=0.08))
-    floor_z = json.loads((tmp_path / "capture" / "cameras.json").read_text())["floor_z"]
-    images = sorted((tmp_path / "capture" / "images").rglob("*.jpg"))
+    twin, rendered = ring_twin
+    floor_z = json.loads((rendered / "cameras.json").read_text())["floor_z"]
+    images = sorted((rendered / "images").rglob("*.jpg"))
 
     project = api.post("/projects", json={"name": "photos"}).json()["id"]
     plant = api.post(f"/projects/{project}/plants", json={"code": "1-1"}).json()["id"]

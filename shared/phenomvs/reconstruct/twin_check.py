@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phenomvs.evaluate import cloud_distances
+from phenomvs.evaluate import CloudDistances
 
 
 def umeyama(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
@@ -78,14 +78,20 @@ def visible_surface(mesh_path: Path, truth_path: Path, step: int = 4) -> np.ndar
 
 
 def cloud_accuracy(cloud_points: np.ndarray, transform: np.ndarray, mesh_path: Path, truth_path: Path,
-                   thresholds=(0.003, 0.005), floor_margin: float = 0.005) -> dict:
+                   thresholds=(0.003, 0.005), floor_margin: float = 0.005, step: int = 2) -> dict:
     """Cloud (N, 3), moved by ``transform`` (4 x 4), against the visible true surface.
 
     Only cloud points inside the mesh's bounding box (2 cm margin) and above the floor the pot
     stands on (its lowest point + ``floor_margin``) are compared: the floor, markers and backdrop are
-    not in the mesh. Returns ``chamfer``, ``hausdorff``, precision, recall and F-score at each
-    threshold (m), the median and 90th percentile of the cloud-to-mesh distance, and the points used.
+    not in the mesh. Accuracy (the cloud's side: precision, ``median_error``, ``p90_error``) is each
+    point's distance to the mesh's surface, exact; completeness (recall) is each point of the visible
+    surface (:func:`visible_surface` at ``step``) to its nearest cloud point. Not to the nearest
+    surface sample on the cloud's side too: those lie 7 mm apart in each 640 px photo at step 4, and a
+    cloud lying exactly on the surface measured a Chamfer distance of 1.0 mm and a median error of 1.3.
+    Returns ``chamfer``, ``hausdorff``, precision, recall and F-score at each threshold (m), the median
+    and 90th percentile of the cloud-to-mesh distance, and the points used.
     """
+    import open3d as o3d
     from scipy.spatial import cKDTree
 
     from phenomvs.cloud.io import read_mesh
@@ -97,16 +103,20 @@ def cloud_accuracy(cloud_points: np.ndarray, transform: np.ndarray, mesh_path: P
     lo[2] = mesh.vertices[:, 2].min() + floor_margin
     inside = np.all((points >= lo) & (points <= hi), axis=1)
     points = points[inside]
-    reference = visible_surface(mesh_path, truth_path)
+    reference = visible_surface(mesh_path, truth_path, step)
     reference = reference[reference[:, 2] >= lo[2]]
     out = {"points_compared": int(len(points)), "reference_points": int(len(reference))}
     if len(points) == 0:
         return out | {"chamfer": float("inf"), "f_score_5mm": 0.0}
-    to_ref, _ = cKDTree(reference).query(points)
-    out["median_error"] = float(np.median(to_ref))
-    out["p90_error"] = float(np.percentile(to_ref, 90))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
+                        o3d.core.Tensor(mesh.triangles.astype(np.uint32)))
+    to_mesh = scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy().astype(float)
+    to_cloud, _ = cKDTree(points).query(reference)
+    out["median_error"] = float(np.median(to_mesh))
+    out["p90_error"] = float(np.percentile(to_mesh, 90))
     for threshold in thresholds:
-        d = cloud_distances(points, reference, threshold)
+        d = CloudDistances.from_distances(to_mesh, to_cloud, threshold)
         key = f"{threshold * 1000:g}mm"
         out["chamfer"], out["hausdorff"] = d.chamfer, d.hausdorff
         out[f"precision_{key}"], out[f"recall_{key}"], out[f"f_score_{key}"] = d.precision, d.recall, d.f_score
