@@ -12,6 +12,7 @@ import pytest
 
 from phenomvs.evaluate import mape, r2
 from phenomvs.pipeline import measure_plant
+from phenomvs.pipeline.plant import MeasureOptions
 from phenomvs.synth import make_twin
 
 BARS = {"plant_height": 2.0, "plant_width": 5.0, "plant_depth": 5.0, "plant_volume": 10.0}
@@ -20,10 +21,12 @@ COHORT = [(stage, seed) for stage in range(1, 8) for seed in (11, 12)]
 
 @pytest.fixture(scope="module")
 def cohort():
+    # Plant-level traits only: they do not depend on the organ stages (the same values with them, measured
+    # on stages 2, 5 and 7), which take 85 % of the time; tests/test_organs.py measures the organs.
     pairs = []
     for stage, seed in COHORT:
         twin = make_twin(stage, seed=seed, n_points=120_000)
-        pairs.append((twin.truth, measure_plant(twin.cloud).result))
+        pairs.append((twin.truth, measure_plant(twin.cloud, MeasureOptions(organs=False)).result))
     return pairs
 
 

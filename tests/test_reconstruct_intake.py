@@ -129,6 +129,26 @@ def test_options_are_checked():
     assert ReconstructOptions(mapper="auto").mapper == "auto"
 
 
+def test_the_feature_count_follows_the_photo_count_unless_set(tmp_path):
+    from phenomvs.reconstruct import features
+
+    dense, sparse, many = features.DENSE_RING_FEATURES, features.SPARSE_RING_FEATURES, features.DENSE_RING_PHOTOS
+    assert features.feature_count(30) == features.feature_count(many - 1) == sparse
+    assert features.feature_count(many) == features.feature_count(400) == dense < sparse
+    assert features.feature_count(400, max_features=8192) == 8192 and features.feature_count(3, max_features=100) == 100
+    with pytest.raises(PhenoMVSError, match="max_features"):
+        ReconstructOptions(max_features=-1)
+    photos = tmp_path / "photos"
+    for i in range(3):
+        save(textured(i, (640, 480)), photos / f"p{i}.jpg")
+    taken = intake(photos, tmp_path / "intake")
+    capped = features.extract(taken, tmp_path / "db" / "capped.db", max_features=64)
+    chosen = features.extract(taken, tmp_path / "db" / "chosen.db")
+    assert capped["max_features"] == 64 and chosen["max_features"] == sparse
+    # COLMAP keeps a keypoint's second orientation beside it, so the cap is not exact; but it holds SIFT back
+    assert 3 * 50 <= capped["keypoints"] < chosen["keypoints"] / 2, (capped, chosen)
+
+
 def test_auto_mapper_and_pool_size():
     from phenomvs.reconstruct.dense import pool_size
     from phenomvs.reconstruct.mapping import GLOBAL_MIN_PHOTOS, choose_mapper

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from phenomvs.cli.args import positive_int
+from phenomvs.cli.args import non_negative_int, positive_int
 from phenomvs.reconstruct.options import ReconstructOptions  # light: pycolmap comes with the run
 
 
@@ -35,8 +35,9 @@ def _add_reconstruct_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"longer side photos are reduced to (0 keeps them; default {defaults.working_size})")
     parser.add_argument("--dense-size", type=positive_int, default=defaults.dense_size, metavar="PX",
                         help=f"longer side of the depth maps (default {defaults.dense_size})")
-    parser.add_argument("--max-features", type=positive_int, default=defaults.max_features, metavar="N",
-                        help=f"SIFT features an image (default {defaults.max_features})")
+    parser.add_argument("--max-features", type=non_negative_int, default=defaults.max_features, metavar="N",
+                        help="SIFT features an image (default 0: 2048 from 80 photos, where neighbours are close, "
+                             "else 4096)")
     parser.add_argument("--matcher", choices=("auto", "exhaustive", "ring", "sequential"), default="auto",
                         help="pairs to match: auto (exhaustive up to 25 photos, else ring), exhaustive, ring "
                              "(neighbours in each subfolder's ring, closed, and across rings), sequential")

@@ -7,6 +7,26 @@ from pathlib import Path
 from phenomvs.errors import PhenoMVSError
 from phenomvs.reconstruct.intake import IntakeResult
 
+#: From this many photos a capture gets DENSE_RING_FEATURES SIFT features an image, below it SPARSE_RING_FEATURES.
+DENSE_RING_PHOTOS = 80
+DENSE_RING_FEATURES = 2048
+SPARSE_RING_FEATURES = 4096
+
+
+def feature_count(n_photos: int, max_features: int = 0) -> int:
+    """SIFT features an image for a capture of ``n_photos``: ``max_features`` when set (> 0), else by the count.
+
+    Neighbouring photos of a dense ring (about 100 photos in one or two rings, 4-8 degrees apart) share
+    most of what they see, and the 2048 strongest features match them: on the 100-photo 1600 px twin that
+    halved the matching and mapping time (335.9 -> 240.9 s in all), every photo registered, the cloud as
+    close to the true mesh. Photos 24 degrees apart (30 in two rings) need more: 2048 left the 30-photo
+    640 px twin's cameras 4.3 % of the ring radius off and its cloud 14 mm from the mesh; 4096 keeps them
+    within 0.7 % and 2 mm.
+    """
+    if max_features > 0:
+        return max_features
+    return DENSE_RING_FEATURES if n_photos >= DENSE_RING_PHOTOS else SPARSE_RING_FEATURES
+
 
 def extraction_options(max_features: int, max_image_size: int, num_threads: int = -1):
     """SIFT settings: no 2x upsampling (``first_octave = 0``), the main speed lever on a CPU, for images
@@ -21,15 +41,16 @@ def extraction_options(max_features: int, max_image_size: int, num_threads: int 
     return options
 
 
-def extract(intake: IntakeResult, database_path: Path, max_features: int = 4096, num_threads: int = -1,
+def extract(intake: IntakeResult, database_path: Path, max_features: int = 0, num_threads: int = -1,
             cancellation_token=None, feature_size: int = 0) -> dict:
     """Write keypoints and descriptors of every intake photo into a new database at ``database_path``.
 
+    ``max_features``: SIFT features an image (0: :func:`feature_count` chooses by the number of photos).
     ``feature_size``: longer side (px) SIFT runs at, when smaller than the photos (0: their size);
     COLMAP scales the keypoints back to the photos' pixels, so the later stages do not change.
 
     Photos sharing ``camera_key`` share one SIMPLE_RADIAL camera whose focal length starts at the
-    EXIF prior. Returns ``{"cameras": n, "keypoints": total, "images_without_features": [...]}``.
+    EXIF prior. Returns ``{"cameras": n, "max_features": n, "keypoints": total, "images_without_features": [...]}``.
     """
     import pycolmap
 
@@ -42,7 +63,8 @@ def extract(intake: IntakeResult, database_path: Path, max_features: int = 4096,
         by_camera.setdefault(photo.camera_key, []).append(photo)
     largest = max(max(p.width, p.height) for p in intake.photos)
     size = min(largest, feature_size) if feature_size > 0 else largest
-    options = extraction_options(max_features, size, num_threads)
+    features = feature_count(len(intake.photos), max_features)
+    options = extraction_options(features, size, num_threads)
     for photos in by_camera.values():
         first = photos[0]
         reader = pycolmap.ImageReaderOptions()
@@ -60,6 +82,6 @@ def extract(intake: IntakeResult, database_path: Path, max_features: int = 4096,
     if len(counts) - len(empty) < 3:
         raise PhenoMVSError(f"too few features: {len(counts) - len(empty)} photos with 50 or more SIFT features "
                             "(no texture? photograph a textured, well-lit scene, in focus)")
-    return {"cameras": int(cameras), "keypoints": int(sum(counts.values())),
+    return {"cameras": int(cameras), "max_features": features, "keypoints": int(sum(counts.values())),
             "mean_keypoints": float(sum(counts.values()) / max(len(counts), 1)),
             "images_without_features": missing + empty}

@@ -18,9 +18,8 @@ class ReconstructOptions:
     Intake: ``working_size`` downscales every photo (longer side, px; 0 keeps the size);
     ``blur_ratio`` rejects a photo whose sharpness (variance of the Laplacian) is below this
     fraction of the set's median; ``min_photos`` is the least a reconstruction accepts.
-    Features: ``max_features`` SIFT features an image (4096; 2048 halved the matching and mapping time of the
-    100-photo 1600 px twin with the same registrations, but at 640 px it left the 30-photo twin's cameras
-    4 % of the ring radius off and its cloud 14 mm from the mesh);
+    Features: ``max_features`` SIFT features an image (0: :func:`phenomvs.reconstruct.features.feature_count`
+    chooses by the number of photos: 4096, and 2048 from ``DENSE_RING_PHOTOS``, where neighbours are close);
     ``feature_size`` longer side SIFT runs at (px; 0: the working size; keypoints come back in
     working pixels).
     Matching: ``matcher`` ``auto`` (exhaustive up to ``exhaustive_max`` photos, else ``ring``),
@@ -51,7 +50,7 @@ class ReconstructOptions:
     working_size: int = 1600
     blur_ratio: float = 0.15
     min_photos: int = 3
-    max_features: int = 4096
+    max_features: int = 0
     feature_size: int = 0
     matcher: str = "auto"
     exhaustive_max: int = 25
@@ -83,6 +82,8 @@ class ReconstructOptions:
             raise PhenoMVSError(f"dense must be one of {', '.join(DENSE_METHODS)}, got {self.dense!r}")
         if self.working_size < 0 or 0 < self.working_size < 200:
             raise PhenoMVSError(f"working_size must be 0 (full size) or at least 200 px, got {self.working_size}")
+        if self.max_features < 0:
+            raise PhenoMVSError(f"max_features must be 0 (chosen by the photo count) or positive, got {self.max_features}")
         if self.feature_size < 0 or 0 < self.feature_size < 200:
             raise PhenoMVSError(f"feature_size must be 0 (the working size) or at least 200 px, got {self.feature_size}")
         if self.dense_size < 200:
