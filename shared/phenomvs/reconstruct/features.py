@@ -18,8 +18,8 @@ def feature_count(n_photos: int, max_features: int = 0) -> int:
 
     Neighbouring photos of a dense ring (about 100 photos in one or two rings, 4-8 degrees apart) share
     most of what they see, and the 2048 strongest features match them: on the 100-photo 1600 px twin that
-    halved the matching and mapping time (335.9 -> 240.9 s in all), every photo registered, the cloud as
-    close to the true mesh. Photos 24 degrees apart (30 in two rings) need more: 2048 left the 30-photo
+    took matching and mapping from 70 to 47 s (224 -> 206 s in all; 336 -> 241 s on a slower day), every
+    photo registered, the cloud as close to the true mesh. Photos 24 degrees apart (30 in two rings) need more: 2048 left the 30-photo
     640 px twin's cameras 4.3 % of the ring radius off and its cloud 14 mm from the mesh; 4096 keeps them
     within 0.7 % and 2 mm.
     """

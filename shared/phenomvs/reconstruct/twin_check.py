@@ -58,10 +58,7 @@ def visible_surface(mesh_path: Path, truth_path: Path, step: int = 4) -> np.ndar
 
     from phenomvs.cloud.io import read_mesh
 
-    mesh = read_mesh(mesh_path)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
-                        o3d.core.Tensor(mesh.triangles.astype(np.uint32)))
+    scene = _raycasting_scene(read_mesh(mesh_path))
     hits = []
     for cam in json.loads(Path(truth_path).read_text())["images"]:
         R, t = np.asarray(cam["R"]), np.asarray(cam["t"])
@@ -85,9 +82,9 @@ def cloud_accuracy(cloud_points: np.ndarray, transform: np.ndarray, mesh_path: P
     stands on (its lowest point + ``floor_margin``) are compared: the floor, markers and backdrop are
     not in the mesh. Accuracy (the cloud's side: precision, ``median_error``, ``p90_error``) is each
     point's distance to the mesh's surface, exact; completeness (recall) is each point of the visible
-    surface (:func:`visible_surface` at ``step``) to its nearest cloud point. Not to the nearest
-    surface sample on the cloud's side too: those lie 7 mm apart in each 640 px photo at step 4, and a
-    cloud lying exactly on the surface measured a Chamfer distance of 1.0 mm and a median error of 1.3.
+    surface (:func:`visible_surface` at ``step``) to its nearest cloud point. The cloud's points are
+    not measured to the nearest of those samples: they lie 7 mm apart in each 640 px photo at step 4,
+    and a cloud exactly on the surface measured a Chamfer distance of 1.0 mm and a median error of 1.3.
     Returns ``chamfer``, ``hausdorff``, precision, recall and F-score at each threshold (m), the median
     and 90th percentile of the cloud-to-mesh distance, and the points used.
     """
@@ -108,10 +105,7 @@ def cloud_accuracy(cloud_points: np.ndarray, transform: np.ndarray, mesh_path: P
     out = {"points_compared": int(len(points)), "reference_points": int(len(reference))}
     if len(points) == 0:
         return out | {"chamfer": float("inf"), "f_score_5mm": 0.0}
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
-                        o3d.core.Tensor(mesh.triangles.astype(np.uint32)))
-    to_mesh = scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy().astype(float)
+    to_mesh = _raycasting_scene(mesh).compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy().astype(float)
     to_cloud, _ = cKDTree(points).query(reference)
     out["median_error"] = float(np.median(to_mesh))
     out["p90_error"] = float(np.percentile(to_mesh, 90))
@@ -121,3 +115,12 @@ def cloud_accuracy(cloud_points: np.ndarray, transform: np.ndarray, mesh_path: P
         out["chamfer"], out["hausdorff"] = d.chamfer, d.hausdorff
         out[f"precision_{key}"], out[f"recall_{key}"], out[f"f_score_{key}"] = d.precision, d.recall, d.f_score
     return out
+
+
+def _raycasting_scene(mesh):
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
+                        o3d.core.Tensor(mesh.triangles.astype(np.uint32)))
+    return scene
