@@ -118,6 +118,24 @@ def test_floating_blob_is_not_a_leaf():
         assert np.bincount(seg.instance[:len(pts)][own]).argmax() == np.bincount(plain.instance[own]).argmax()
 
 
+def test_soil_joined_to_the_stem_base_is_not_a_leaf():
+    # The organ sweep's worst count (stage 4, seed 42): soil the isolation left joined to the stem's foot
+    # (true label background, brown) made two "leaves" below 5 cm: 16 leaves of 13. Without colours
+    # nothing tells soil from a seedling's low leaf, so there they stay.
+    twin = make_twin(4, 42, 150_000)
+    fields = {"true_label": twin.cloud.fields["label"], "true_instance": twin.cloud.fields["instance"]}
+    m = measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
+    plant = m.plant
+    leaf = plant.fields["label"] == Organ.LEAF
+    soil = plant.fields["true_label"] == Organ.BACKGROUND
+    for k in np.unique(plant.fields["instance"][leaf]):
+        own = leaf & (plant.fields["instance"] == k)
+        assert np.mean(soil[own]) < 0.5, (k, own.sum())
+    assert abs(m.result["leaf_number"] - twin.truth["leaf_number"]) <= 1
+    colourless = segment_plant(plant.points, None)
+    assert colourless.n_leaves > m.result["leaf_number"]
+
+
 def test_small_fruits_make_a_truss_not_a_leaf():
     # Stage 5, seed 21 carries a truss of six 2 cm fruits; their sphere fits were bent by the
     # pedicels and the truss was counted as a leaf (the twin used to find the cause).

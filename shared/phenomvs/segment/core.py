@@ -10,6 +10,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
 from phenomvs.cloud.filters import median_spacing, thin_indices, voxel_downsample_indices
+from phenomvs.cloud.ground import excess_green
 from phenomvs.labels import Organ
 from phenomvs.segment.features import colour_features, pca_features, sphere_fit
 from phenomvs.segment.stem import fit_stem, stem_path
@@ -21,6 +22,9 @@ FLOATER_ISOTROPY = 0.2
 FLOATER_SIZE = 0.012
 #: A leafy region smaller than this in every direction (m) is a fragment of a leaf, not a leaf.
 FRAGMENT_SIZE = 0.01
+#: A leafy region nine tenths below this height (m) and not green is soil or pot joined to the stem's base
+#: (the isolation's rule for low pieces, :attr:`phenomvs.cloud.isolate.IsolationOptions.rim_height`).
+SOIL_HEIGHT = 0.04
 #: How far past the top of the tube the youngest leaves' petioles may join the stem, m.
 APEX_REACH = 0.025
 #: Gap in azimuth (degrees) round the stem, or in height (m), that parts two petioles' contacts.
@@ -143,7 +147,8 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
         truss[: n_reg] = reg_f > 0.25 * reg_n
     leafy = (region >= 0) & ~truss[np.maximum(region, 0)] & ~is_fruit
     floating = _floaters(q, region, np.unique(region[leafy]), options)
-    noise = leafy & np.isin(region, floating)
+    soil = _soil(q, qc, region, np.unique(region[leafy]))
+    noise = leafy & np.isin(region, np.r_[floating, soil])
     label[noise] = int(Organ.BACKGROUND)
     leafy &= ~noise
     region = _join_fragments(q, region, leafy)
@@ -382,6 +387,21 @@ def _floaters(q: np.ndarray, region: np.ndarray, candidates: np.ndarray, options
             continue
         ev = np.linalg.eigvalsh(np.cov(pts.T))
         if ev[0] > FLOATER_ISOTROPY * ev[2] and np.sqrt(ev[2]) < FLOATER_SIZE:
+            out.append(int(r))
+    return np.asarray(out, dtype=np.int64)
+
+
+def _soil(q: np.ndarray, qc: np.ndarray | None, region: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    """Regions (ids among ``candidates``) that are soil or pot, not leaves: nine tenths of their points
+    below SOIL_HEIGHT and their median excess green below 0. The isolation drops such low, grey or brown
+    pieces when they stand apart; joined to the stem's base they reach the segmentation as one more leaf
+    round its foot. A leaf that low is a seedling's, and green. Without colours nothing is soil."""
+    if qc is None:
+        return np.zeros(0, dtype=np.int64)
+    out = []
+    for r in candidates:
+        members = region == r
+        if np.percentile(q[members, 2], 90) < SOIL_HEIGHT and np.median(excess_green(qc[members])) < 0.0:
             out.append(int(r))
     return np.asarray(out, dtype=np.int64)
 
