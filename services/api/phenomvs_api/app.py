@@ -7,6 +7,7 @@ describe the API, hold no data, and are what a new user reads before they have a
 from __future__ import annotations
 
 import asyncio
+import gc
 import os
 from contextlib import asynccontextmanager, suppress
 
@@ -55,6 +56,24 @@ reconstruct and measure them, and read trait time series.
 """
 
 
+#: Set to 1 (as `phenomvs serve` does for its API processes), the app freezes its start-up objects.
+FREEZE_ENV = "PHENOMVS_GC_FREEZE"
+
+
+def freeze_startup_objects() -> None:
+    """Leave everything alive at start-up (the imported libraries, the app) out of later garbage collections.
+
+    A collection of the oldest generation walks every tracked object: 150,000-270,000 in an API process,
+    nearly all of them modules, classes and functions that live as long as the process. Under the load test
+    such a collection paused a process for 50-225 ms several times in 20 s (measured with ``gc.callbacks``),
+    every request in flight waiting: that was the status polls' p99. Frozen, they are never walked again.
+    Only for a process that serves until it ends: a frozen cycle is never freed, so a test process that
+    builds an app per test would keep every one.
+    """
+    gc.collect()
+    gc.freeze()
+
+
 def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     settings = settings or ServiceSettings.from_env()
 
@@ -71,6 +90,8 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         background = [asyncio.create_task(uploads.sweeper_task(app)), asyncio.create_task(retention.retention_task(app))]
         if webhooks.poll_seconds(app) > 0:
             background.append(asyncio.create_task(webhooks.dispatcher_task(app)))
+        if os.environ.get(FREEZE_ENV) == "1":  # set by `phenomvs serve`: a test's in-process app keeps its GC
+            freeze_startup_objects()
         try:
             yield
         finally:
