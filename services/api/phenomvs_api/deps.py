@@ -203,6 +203,16 @@ async def in_one_trip(request: Request, project_id: int, needed: Role,
         return await run_in_threadpool(run)
 
 
+async def fast_read(request: Request, read: Callable[..., T | None], *args) -> T:
+    """``read(pool, key, *args)`` of :mod:`phenomvs.store.fastread` in one worker-thread trip, under the same
+    gate as the sessions; its None (no live key) is the 401 of an unknown key."""
+    async with db_gate(request):
+        result = await run_in_threadpool(read, fast_reads(request), required_key(request), *args)
+    if result is None:
+        raise unknown_key()
+    return result
+
+
 # ----------------------------------------------------------------- pagination
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ import numpy as np
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import Delaunay, cKDTree
 
-from phenomvs.cloud.filters import voxel_downsample_indices
+from phenomvs.cloud.filters import median_spacing, voxel_downsample_indices
 from phenomvs.labels import Organ
 from phenomvs.skeleton import skeletonize
 from phenomvs.skeleton.graph import knn_graph
@@ -277,7 +277,7 @@ def _in_sheets(pts: np.ndarray, share: float = SHEET_SHARE) -> np.ndarray:
         return kept
     # Dropping every small piece dropped the sparse patches of real blades too: on the grown twin of
     # tests/test_organs.py the blade areas came out 9.7 % short on average (8.1 % with no pieces dropped).
-    spacing = float(np.median(cKDTree(pts).query(pts, k=2)[0][:, 1]))
+    spacing = median_spacing(pts)
     near, _ = cKDTree(pts[kept]).query(pts[~kept], distance_upper_bound=SHEET_REACH * spacing)
     kept[np.flatnonzero(~kept)[np.isfinite(near)]] = True
     return kept

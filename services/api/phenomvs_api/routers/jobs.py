@@ -7,7 +7,6 @@ from datetime import datetime, timezone
 from typing import Annotated
 
 from fastapi import APIRouter, Query, Request
-from fastapi.concurrency import run_in_threadpool
 from fastapi.encoders import jsonable_encoder
 from fastapi.responses import JSONResponse, Response
 from sqlalchemy import select
@@ -25,13 +24,11 @@ from phenomvs_api.deps import (
     Member,
     Paging,
     Viewer,
-    db_gate,
+    fast_read,
     fast_reads,
     in_one_trip,
     paginate,
-    required_key,
     settings,
-    unknown_key,
 )
 from phenomvs_api.errors import ApiError, responses
 from phenomvs_api.idempotency import Idempotency, created, idempotency, request_digest
@@ -151,16 +148,12 @@ async def get_job(project_id: int, job_id: int, request: Request,
     # The status poll, the API's hottest route (dashboards poll every job every few seconds). On PostgreSQL the
     # key, the role and the job come in one prepared statement (phenomvs.store.fastread); elsewhere the role
     # check (what `Viewer` does), the job and its JSON in one worker-thread trip.
-    pool = fast_reads(request)
-    if pool is not None:
-        def read_fast() -> str | None:
-            job = read_job_status(pool, required_key(request), project_id, job_id)
+    if fast_reads(request) is not None:
+        def read_fast(pool, key: str) -> str | None:
+            job = read_job_status(pool, key, project_id, job_id)
             return None if job is None else job_out(job, job.queue_position, log).model_dump_json()
 
-        async with db_gate(request):
-            body = await run_in_threadpool(read_fast)
-        if body is None:
-            raise unknown_key()
+        body = await fast_read(request, read_fast)
     else:
         def read(db, access) -> str:
             job = get_in_project(db, Job, job_id, access.project.id, "job")

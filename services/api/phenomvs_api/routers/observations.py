@@ -8,7 +8,6 @@ from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Request, Response
-from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import StreamingResponse
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -19,7 +18,7 @@ from phenomvs.store.fastread import read_plant_series
 from phenomvs.store.models import Artifact, Job, Observation, Plant, Role
 from phenomvs.store.series import SeriesQuery, csv_lines, observation_rows, series_json
 from phenomvs.traits.result import TRAIT_KEYS
-from phenomvs_api.deps import DB, Viewer, db_gate, fast_reads, in_one_trip, required_key, storage, unknown_key
+from phenomvs_api.deps import DB, Viewer, fast_read, fast_reads, in_one_trip, storage
 from phenomvs_api.errors import responses
 from phenomvs_api.schemas import SeriesOut
 
@@ -100,14 +99,9 @@ async def plant_series(project_id: int, plant_id: int, request: Request, trait: 
     # Polled by dashboards beside the job status. On PostgreSQL, for JSON of TRAITS.md's traits, the key, role and
     # plant in one prepared statement and the series in a second (phenomvs.store.fastread); else the role check
     # and the query in one worker-thread trip.
-    pool = fast_reads(request)
-    if pool is not None and not _wants_csv(request, format) and all(_known_trait(t) for t in trait or ()):
+    if fast_reads(request) is not None and not _wants_csv(request, format) and all(map(_known_trait, trait or ())):
         query = SeriesQuery(project_id, traits=tuple(trait) if trait else None, start=from_, end=to)
-        async with db_gate(request):
-            body = await run_in_threadpool(read_plant_series, pool, required_key(request), project_id, plant_id,
-                                           query)
-        if body is None:
-            raise unknown_key()
+        body = await fast_read(request, read_plant_series, project_id, plant_id, query)
         return Response(body, media_type="application/json")
 
     def query_of(db: Session, access: ProjectAccess) -> SeriesQuery:
