@@ -375,21 +375,21 @@ def test_oversized_and_deeply_nested_json_are_4xx(client, accounts):
 
 
 def test_a_served_app_freezes_its_start_up_objects_and_a_test_app_does_not(app, monkeypatch):
-    # `phenomvs serve` sets PHENOMVS_GC_FREEZE=1 for its API processes: their collections then skip the
+    # `phenomvs serve` sets PHENOMVS_SERVED=1 for its API processes: their collections then skip the
     # start-up objects (the load test's p99 came from 50-225 ms collections walking them). An app built in a
     # test process must not freeze it: frozen cycles are never freed.
     import gc
 
     from fastapi.testclient import TestClient
 
-    from phenomvs_api.app import FREEZE_ENV
+    from phenomvs_api.app import SERVED_ENV
 
     gc.unfreeze()
-    monkeypatch.delenv(FREEZE_ENV, raising=False)
+    monkeypatch.delenv(SERVED_ENV, raising=False)
     with TestClient(app) as plain:
         assert plain.get("/healthz").status_code == 200
         assert gc.get_freeze_count() == 0
-    monkeypatch.setenv(FREEZE_ENV, "1")
+    monkeypatch.setenv(SERVED_ENV, "1")
     try:
         with TestClient(app) as served:
             assert served.get("/healthz").status_code == 200

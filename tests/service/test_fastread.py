@@ -5,6 +5,9 @@ statement at all."""
 
 from __future__ import annotations
 
+import asyncio
+import gc
+import time
 import uuid
 from datetime import datetime, timedelta, timezone
 
@@ -18,20 +21,35 @@ from phenomvs.store import auth
 from phenomvs.store import jobs as lifecycle
 from phenomvs.store.access import Forbidden, NotFound, get_in_project, key_project_access
 from phenomvs.store.db import API_DB_CONCURRENCY, transaction
-from phenomvs.store.fastread import APPLICATION_NAME, ConnectionPool, psycopg_conninfo, read_job_status
+from phenomvs.store.fastread import (
+    APPLICATION_NAME,
+    POLLED_SERIES_SHAPES,
+    ConnectionPool,
+    prepare_polled_statements,
+    psycopg_conninfo,
+    read_job_status,
+)
 from phenomvs.store.models import ApiKey, Capture, CaptureSource, Job, JobState, Observation, Plant, Role
 
 API = "/api/v1"
 
 
 @pytest.fixture
-def pool(db_url):
+def run():
+    """``run(coroutine)``: its result, on one event loop for the whole test (the pool's connections live on it)."""
+    loop = asyncio.new_event_loop()
+    yield loop.run_until_complete
+    loop.close()
+
+
+@pytest.fixture
+def pool(db_url, run):
     conninfo = psycopg_conninfo(db_url)
     if conninfo is None:
         pytest.skip("the fast reads are for PostgreSQL; SQLite takes the ORM path")
     pool = ConnectionPool(conninfo, API_DB_CONCURRENCY)
     yield pool
-    pool.close()
+    run(pool.close())
 
 
 def add_job(session, project_id: int, **fields) -> int:
@@ -88,22 +106,22 @@ def outcome(read):
             "queue_position": position}
 
 
-def test_the_fast_poll_agrees_with_the_orm_on_every_key_project_role_and_job(world, jobs, sessions, pool):  # noqa: F811
+def test_the_fast_poll_agrees_with_the_orm_on_every_key_project_role_and_job(world, jobs, sessions, pool, run):  # noqa: F811
     job_ids = [*jobs["queued"], jobs["running"], jobs["failed"], jobs["other"], 999_999]
     seen = set()
     for key, project_id, needed in keys_and_needs(world):
         for job_id in job_ids:
             expected = outcome(lambda: orm_status(sessions, key, project_id, job_id, needed))
             fast = outcome(lambda: (lambda j: j and (j, j.queue_position))(
-                read_job_status(pool, key, project_id, job_id, needed)))
+                run(read_job_status(pool, key, project_id, job_id, needed))))
             assert fast == expected, (key, project_id, job_id, needed)
             seen.add(expected[0] if isinstance(expected, tuple) else "granted" if expected else None)
     assert seen == {None, "NotFound", "Forbidden", "granted"}  # every outcome came up
-    positions = [read_job_status(pool, world["viewer"], world["mine"], j).queue_position for j in jobs["queued"]]
+    positions = [run(read_job_status(pool, world["viewer"], world["mine"], j)).queue_position for j in jobs["queued"]]
     assert positions == [0, 1, 2]  # the queue ahead of each, counted by the second statement
 
 
-def test_the_fast_poll_records_the_keys_last_use_as_the_orm_does(world, jobs, sessions, pool):  # noqa: F811
+def test_the_fast_poll_records_the_keys_last_use_as_the_orm_does(world, jobs, sessions, pool, run):  # noqa: F811
     prefix = auth.parse_key(world["viewer"])[0]
 
     def last_used():
@@ -114,15 +132,15 @@ def test_the_fast_poll_records_the_keys_last_use_as_the_orm_does(world, jobs, se
     with transaction(sessions) as session:
         session.execute(update(ApiKey).where(ApiKey.prefix == prefix).values(last_used_at=long_ago))
     assert last_used() == long_ago
-    read_job_status(pool, world["viewer"], world["mine"], jobs["running"])
+    run(read_job_status(pool, world["viewer"], world["mine"], jobs["running"]))
     moved = last_used()
     assert datetime.now(timezone.utc) - moved < timedelta(seconds=30)
-    read_job_status(pool, world["viewer"], world["mine"], jobs["running"])
+    run(read_job_status(pool, world["viewer"], world["mine"], jobs["running"]))
     assert last_used() == moved  # at most once a minute (auth.LAST_USED_RESOLUTION), as check_key
 
 
-def test_a_pooled_connection_killed_under_the_pool_is_replaced(world, jobs, pool, db_url):  # noqa: F811
-    read = lambda: read_job_status(pool, world["viewer"], world["mine"], jobs["running"])  # noqa: E731
+def test_a_pooled_connection_killed_under_the_pool_is_replaced(world, jobs, pool, run, db_url):  # noqa: F811
+    read = lambda: run(read_job_status(pool, world["viewer"], world["mine"], jobs["running"]))  # noqa: E731
     assert read().id == jobs["running"]
     with psycopg.connect(psycopg_conninfo(db_url), autocommit=True) as admin:  # as a PostgreSQL restart would
         killed = admin.execute("SELECT count(pg_terminate_backend(pid)) FROM pg_stat_activity "
@@ -130,6 +148,63 @@ def test_a_pooled_connection_killed_under_the_pool_is_replaced(world, jobs, pool
                                "AND application_name = %s", (APPLICATION_NAME,)).fetchone()[0]
     assert killed >= 1
     assert read().id == jobs["running"]
+
+
+def pool_connections(db_url: str, expected: int) -> int:
+    """The fast reads' connections open on this database, as another connection sees them: ``expected`` once
+    it is (a closed connection's backend leaves pg_stat_activity a moment after the client), else the last count."""
+    deadline = time.monotonic() + 5
+    with psycopg.connect(psycopg_conninfo(db_url), autocommit=True) as admin:
+        while True:
+            count = admin.execute("SELECT count(*) FROM pg_stat_activity WHERE datname = current_database() "
+                                  "AND application_name = %s", (APPLICATION_NAME,)).fetchone()[0]
+            if count == expected or time.monotonic() > deadline:
+                return count
+            time.sleep(0.05)
+
+
+def test_a_filled_pool_has_every_connection_open_with_the_polled_statements_prepared(world, jobs, pool, run,  # noqa: F811
+                                                                                      db_url):
+    assert pool_connections(db_url, 0) == 0  # lazy until filled
+    assert run(pool.fill(prepare_polled_statements)) == API_DB_CONCURRENCY
+    assert run(pool.fill(prepare_polled_statements)) == 0  # full already
+    assert pool_connections(db_url, API_DB_CONCURRENCY) == API_DB_CONCURRENCY
+
+    async def every_connection_counts() -> list[int]:
+        together = asyncio.Barrier(API_DB_CONCURRENCY)
+
+        async def prepared(connection) -> int:  # held until every connection is taken: each is asked once
+            await together.wait()
+            return (await (await connection.execute("SELECT count(*) FROM pg_prepared_statements")).fetchone())[0]
+
+        return await asyncio.wait_for(asyncio.gather(*(pool.run(prepared) for _ in range(API_DB_CONCURRENCY))), 10)
+
+    counts = run(every_connection_counts())
+    # the status, plant, queue and series statements, and the one asking (psycopg prepares every statement)
+    assert counts == [3 + len(POLLED_SERIES_SHAPES) + 1] * API_DB_CONCURRENCY
+    # and the prepared statements answer as before
+    assert run(read_job_status(pool, world["viewer"], world["mine"], jobs["running"])).id == jobs["running"]
+    assert pool_connections(db_url, API_DB_CONCURRENCY) == API_DB_CONCURRENCY  # no connection opened for it
+
+
+def test_a_served_app_opens_the_polled_connections_at_start_up_and_a_test_app_does_not(settings, db_url,
+                                                                                        monkeypatch):
+    if psycopg_conninfo(db_url) is None:
+        pytest.skip("the fast reads are for PostgreSQL; SQLite takes the ORM path")
+    from fastapi.testclient import TestClient
+
+    from phenomvs_api.app import SERVED_ENV, create_app
+
+    monkeypatch.delenv(SERVED_ENV, raising=False)
+    with TestClient(create_app(settings)):
+        assert pool_connections(db_url, 0) == 0
+    monkeypatch.setenv(SERVED_ENV, "1")
+    try:
+        with TestClient(create_app(settings)):
+            assert pool_connections(db_url, API_DB_CONCURRENCY) == API_DB_CONCURRENCY
+    finally:
+        gc.unfreeze()  # the served start-up froze this test process's objects
+    assert pool_connections(db_url, 0) == 0  # closed with the app
 
 
 def fast_then_orm(client, paths: list[str], headers: dict):

@@ -8,15 +8,17 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import logging
 import os
 from contextlib import asynccontextmanager, suppress
 
+import psycopg
 from fastapi import APIRouter, FastAPI
 from prometheus_client import CollectorRegistry
 
 from phenomvs.store import jsonlog
 from phenomvs.store.db import API_DB_CONCURRENCY, make_engine, session_factory
-from phenomvs.store.fastread import ConnectionPool, psycopg_conninfo
+from phenomvs.store.fastread import ConnectionPool, prepare_polled_statements, psycopg_conninfo
 from phenomvs.store.settings import ServiceSettings
 from phenomvs.store.storage import open_storage
 from phenomvs_api import errors, retention
@@ -56,8 +58,24 @@ reconstruct and measure them, and read trait time series.
 """
 
 
-#: Set to 1 (as `phenomvs serve` does for its API processes), the app freezes its start-up objects.
-FREEZE_ENV = "PHENOMVS_GC_FREEZE"
+#: Set to 1 by `phenomvs serve` for its API processes, which serve until they end: their start-up opens the
+#: fast reads' connections (:func:`open_polled_connections`) and freezes the start-up objects
+#: (:func:`freeze_startup_objects`). An app built inside a test process does neither.
+SERVED_ENV = "PHENOMVS_SERVED"
+log = logging.getLogger("phenomvs.api")
+
+
+async def open_polled_connections(pool: ConnectionPool) -> None:
+    """Open the fast reads' connections and prepare the polled statements on each before the first request.
+
+    Left to the first requests, a process's first burst of polls opened them, 20-50 ms each under load, and
+    the polls behind them queued: the load test's worst second. A database that is down now is no reason
+    not to start (``/readyz`` says so); the connections are then opened as they are needed.
+    """
+    try:
+        await pool.fill(prepare_polled_statements)
+    except psycopg.OperationalError as exc:
+        log.warning("the fast reads' connections are opened on demand: PostgreSQL is not reachable (%s)", exc)
 
 
 def freeze_startup_objects() -> None:
@@ -90,8 +108,10 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         background = [asyncio.create_task(uploads.sweeper_task(app)), asyncio.create_task(retention.retention_task(app))]
         if webhooks.poll_seconds(app) > 0:
             background.append(asyncio.create_task(webhooks.dispatcher_task(app)))
-        if os.environ.get(FREEZE_ENV) == "1":  # set by `phenomvs serve`: a test's in-process app keeps its GC
-            freeze_startup_objects()
+        if os.environ.get(SERVED_ENV) == "1":  # set by `phenomvs serve`; a test's in-process app stays lazy
+            if app.state.fast_reads is not None:
+                await open_polled_connections(app.state.fast_reads)
+            freeze_startup_objects()  # last: what the start-up made is frozen with the rest
         try:
             yield
         finally:
@@ -100,7 +120,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
                 with suppress(asyncio.CancelledError):
                     await task
             if app.state.fast_reads is not None:
-                app.state.fast_reads.close()
+                await app.state.fast_reads.close()
             engine.dispose()
 
     app = FastAPI(title="PhenoMVS", version="1", description=DESCRIPTION, lifespan=lifespan,
@@ -127,5 +147,5 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     app.add_middleware(BodyLimit)
     app.add_middleware(AccessLog)
     if os.environ.get("PHENOMVS_JSON_LOGS") == "1":  # set by `phenomvs serve`; tests keep Python's logging
-        jsonlog.configure()
+        jsonlog.configure(write_in_thread=True)
     return app

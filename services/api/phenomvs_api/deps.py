@@ -6,7 +6,7 @@ import asyncio
 import base64
 import binascii
 import weakref
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from typing import Annotated, TypeVar
@@ -203,11 +203,11 @@ async def in_one_trip(request: Request, project_id: int, needed: Role,
         return await run_in_threadpool(run)
 
 
-async def fast_read(request: Request, read: Callable[..., T | None], *args) -> T:
-    """``read(pool, key, *args)`` of :mod:`phenomvs.store.fastread` in one worker-thread trip, under the same
-    gate as the sessions; its None (no live key) is the 401 of an unknown key."""
+async def fast_read(request: Request, read: Callable[..., Awaitable[T | None]], *args) -> T:
+    """``await read(pool, key, *args)`` of :mod:`phenomvs.store.fastread`, on the event loop (its statements'
+    waits are awaited), under the same gate as the sessions; its None (no live key) is the 401 of an unknown key."""
     async with db_gate(request):
-        result = await run_in_threadpool(read, fast_reads(request), required_key(request), *args)
+        result = await read(fast_reads(request), required_key(request), *args)
     if result is None:
         raise unknown_key()
     return result

@@ -52,7 +52,7 @@ def run_serve(args: argparse.Namespace) -> int:
 
     url = f"http://{args.host}:{args.port}"
     environment = {**os.environ, "PHENOMVS_STATE_DIR": str(settings.state_dir), "PHENOMVS_API_URL": url,
-                   "PHENOMVS_JSON_LOGS": "1", "PHENOMVS_GC_FREEZE": "1"}
+                   "PHENOMVS_JSON_LOGS": "1", "PHENOMVS_SERVED": "1"}
     processes = [subprocess.Popen([sys.executable, "-m", "uvicorn", "phenomvs_api.app:create_app", "--factory",
                                    "--host", args.host, "--port", str(args.port), "--log-level", "warning",
                                    "--timeout-keep-alive", str(KEEP_ALIVE_S), "--workers", str(args.api_processes)],

@@ -6,7 +6,8 @@ the job, one for its queue position, and per session a pre-ping, a BEGIN and a R
 to a PostgreSQL process that under load waits for a core of its own. Here the key, the role and the job (or
 the plant of a series) come in one statement, and a second counts the queue ahead of a queued job or builds
 the series (:func:`phenomvs.store.series.postgres_series_statement`, compiled once per shape), on an autocommit
-connection of a small pool of this module's, which psycopg prepares once per connection.
+connection of a small pool of this module's, which psycopg prepares once per connection; asynchronously, on
+the API's event loop.
 
 The rules are :mod:`phenomvs.store.access`'s and :mod:`phenomvs.store.auth`'s, called here on the row, not
 written again: an unknown, revoked or malformed key gives None; no such project, or not a member, NotFound;
@@ -18,9 +19,7 @@ checks that both give the same answers.
 from __future__ import annotations
 
 import functools
-import queue
-import threading
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import replace
 from types import SimpleNamespace
 from typing import TypeVar
@@ -96,73 +95,90 @@ def psycopg_conninfo(url: str | URL) -> str | None:
 
 
 class ConnectionPool:
-    """At most ``size`` idle autocommit psycopg connections, handed out one per thread at a time.
+    """At most ``size`` idle autocommit asynchronous psycopg connections, one per read at a time, for the
+    reads of one event loop (an API process's): the reads run on the loop itself, no worker thread.
 
-    A connection on which a statement failed is closed, not kept; when one taken from the pool turns out dead
-    (PostgreSQL was restarted) the work runs once more on a fresh one: what SQLAlchemy's pre-ping buys the
-    ORM's sessions at the price of a round trip every time.
+    Run in worker threads, a status poll cost the API process 1.6-1.9 ms of CPU one at a time, on the loop
+    (the database's waits awaited) 1.3-1.4 ms; under the load test the threads' hand-offs and the GIL between
+    them and the loop also held polls up behind one another. A connection on which a statement failed is closed, not kept; when one
+    taken from the pool turns out dead (PostgreSQL was restarted) the work runs once more on a fresh one: what
+    SQLAlchemy's pre-ping buys the ORM's sessions at the price of a round trip every time.
     """
 
     def __init__(self, conninfo: str, size: int) -> None:
         # The only write (_TOUCH_KEY) need not wait for its flush; any options of the URL's are kept.
         options = " ".join(filter(None, (conninfo_to_dict(conninfo).get("options"), "-c synchronous_commit=off")))
         self._conninfo, self._size = make_conninfo(conninfo, options=options), size
-        self._idle: queue.LifoQueue[psycopg.Connection] = queue.LifoQueue()
-        self._lock = threading.Lock()
+        self._idle: list[psycopg.AsyncConnection] = []  # the last one given back is the next one taken
         self._closed = False
 
-    def _connect(self) -> psycopg.Connection:
+    async def _connect(self) -> psycopg.AsyncConnection:
         # prepare_threshold=0: every statement is prepared on its first run on a connection.
-        return psycopg.connect(self._conninfo, autocommit=True, prepare_threshold=0, application_name=APPLICATION_NAME)
+        return await psycopg.AsyncConnection.connect(self._conninfo, autocommit=True, prepare_threshold=0,
+                                                     application_name=APPLICATION_NAME)
 
-    def run(self, work: Callable[[psycopg.Connection], T]) -> T:
-        """``work(connection)`` on a pooled connection; again on a fresh one if the pooled one was dead."""
+    async def run(self, work: Callable[[psycopg.AsyncConnection], Awaitable[T]]) -> T:
+        """``await work(connection)`` on a pooled connection; again on a fresh one if the pooled one was dead."""
         for attempt in (1, 2):
+            pooled = bool(self._idle)
+            connection = self._idle.pop() if pooled else await self._connect()
             try:
-                connection, pooled = self._idle.get_nowait(), True
-            except queue.Empty:
-                connection, pooled = self._connect(), False
-            try:
-                result = work(connection)
+                result = await work(connection)
             except psycopg.OperationalError:
-                connection.close()
+                await connection.close()
                 if not pooled or attempt == 2:  # a fresh connection failed: the database itself is the trouble
                     raise
-                self._drain()  # PostgreSQL restarted: the other idle connections are as dead
+                await self._drain()  # PostgreSQL restarted: the other idle connections are as dead
                 continue
             except psycopg.Error:
-                connection.close()
+                await connection.close()
                 raise
             finally:
+                # Also after NotFound and the like: the connection is fine. One whose read was cancelled
+                # mid-statement (the client went away) is not idle, and _give_back closes it.
                 if not connection.closed:
-                    self._give_back(connection)  # also after NotFound and the like: the connection is fine
+                    await self._give_back(connection)
             return result
         raise AssertionError("unreachable")
 
-    def _give_back(self, connection: psycopg.Connection) -> None:
-        with self._lock:
-            keep = (not self._closed and self._idle.qsize() < self._size and not connection.closed
-                    and connection.info.transaction_status == pq.TransactionStatus.IDLE)
-        if keep:
-            self._idle.put(connection)
+    async def fill(self, prepare: Callable[[psycopg.AsyncConnection], Awaitable[None]] | None = None) -> int:
+        """Open the pool's connections now, each handed to ``prepare`` (which runs the statements it will
+        serve, so that psycopg prepares them), rather than at the first requests; the number opened.
+
+        Lazily, the first burst of requests paid for it: each of the first ``size`` concurrent reads of a
+        process opened a connection (a PostgreSQL backend started, authenticated and set up: 20-50 ms under
+        load) and prepared its statements, and the polls queued behind them.
+        """
+        opened = []
+        try:
+            while len(opened) + len(self._idle) < self._size:
+                connection = await self._connect()
+                opened.append(connection)
+                if prepare is not None:
+                    await prepare(connection)
+        finally:
+            for connection in opened:
+                await self._give_back(connection)
+        return len(opened)
+
+    async def _give_back(self, connection: psycopg.AsyncConnection) -> None:
+        if (not self._closed and len(self._idle) < self._size and not connection.closed
+                and connection.info.transaction_status == pq.TransactionStatus.IDLE):
+            self._idle.append(connection)
         else:
-            connection.close()
+            await connection.close()
 
-    def _drain(self) -> None:
+    async def _drain(self) -> None:
         """Close every idle connection."""
-        while True:
-            try:
-                self._idle.get_nowait().close()
-            except queue.Empty:
-                return
+        while self._idle:
+            await self._idle.pop().close()
 
-    def close(self) -> None:
-        with self._lock:
-            self._closed = True
-        self._drain()
+    async def close(self) -> None:
+        self._closed = True
+        await self._drain()
 
 
-def _checked(connection: psycopg.Connection, statement: str, key: str, project_id: int, object_id: int | None,
+async def _checked(connection: psycopg.AsyncConnection, statement: str, key: str, project_id: int, object_id: int | None,
              needed: Role) -> tuple | None:
     """The row of ``statement`` (an :func:`_access_sql`) past the key and role checks: its target's columns.
 
@@ -172,8 +188,8 @@ def _checked(connection: psycopg.Connection, statement: str, key: str, project_i
     if parts is None:
         return None
     prefix, secret = parts
-    row = connection.execute(statement, {"prefix": prefix, "project_id": project_id, "object_id": object_id}
-                             ).fetchone()
+    row = await (await connection.execute(statement, {"prefix": prefix, "project_id": project_id,
+                                                      "object_id": object_id})).fetchone()
     if row is None:
         return None
     key_id, key_hash, revoked_at, last_used_at, is_superuser, found_project, role = row[:_ACCESS_COLUMNS]
@@ -181,7 +197,7 @@ def _checked(connection: psycopg.Connection, statement: str, key: str, project_i
     if auth.check_key(key_row, secret) is None:
         return None
     if key_row.last_used_at is not last_used_at:  # check_key moved it on
-        connection.execute(_TOUCH_KEY, {"now": key_row.last_used_at, "id": key_id,
+        await connection.execute(_TOUCH_KEY, {"now": key_row.last_used_at, "id": key_id,
                                         "due": key_row.last_used_at - auth.LAST_USED_RESOLUTION})
     if is_superuser:
         role = Role.admin
@@ -191,7 +207,7 @@ def _checked(connection: psycopg.Connection, statement: str, key: str, project_i
     return row[_ACCESS_COLUMNS:]
 
 
-def read_job_status(pool: ConnectionPool, key: str, project_id: int, job_id: int,
+async def read_job_status(pool: ConnectionPool, key: str, project_id: int, job_id: int,
                     needed: Role = Role.viewer) -> SimpleNamespace | None:
     """The job ``job_id`` of the project, for the caller of the API key string ``key``: an object with the
     attributes of :class:`~phenomvs.store.models.Job` named in :data:`JOB_COLUMNS` and ``queue_position``
@@ -200,8 +216,8 @@ def read_job_status(pool: ConnectionPool, key: str, project_id: int, job_id: int
     None when the key is not a live key; NotFound or Forbidden as :func:`phenomvs.store.access.key_project_access`
     and :func:`~phenomvs.store.access.get_in_project` raise them.
     """
-    def work(connection: psycopg.Connection) -> SimpleNamespace | None:
-        columns = _checked(connection, _STATUS, key, project_id, job_id, needed)
+    async def work(connection: psycopg.AsyncConnection) -> SimpleNamespace | None:
+        columns = await _checked(connection, _STATUS, key, project_id, job_id, needed)
         if columns is None:
             return None
         job = SimpleNamespace(**dict(zip(JOB_COLUMNS, columns)), queue_position=None)
@@ -209,11 +225,29 @@ def read_job_status(pool: ConnectionPool, key: str, project_id: int, job_id: int
             raise NotFound(f"job {job_id} not found in project {project_id}")
         job.state = JobState(job.state)
         if job.state == JobState.queued:
-            job.queue_position = connection.execute(
-                _QUEUE_AHEAD, (JobState.queued.value, waiting_queue(job), job.id)).fetchone()[0]
+            ahead = await connection.execute(_QUEUE_AHEAD, (JobState.queued.value, waiting_queue(job), job.id))
+            job.queue_position = (await ahead.fetchone())[0]
         return job
 
-    return pool.run(work)
+    return await pool.run(work)
+
+
+async def prepare_polled_statements(connection: psycopg.AsyncConnection) -> None:
+    """Run each statement of the polled reads once on ``connection`` with values that match no row: psycopg
+    prepares them there (``prepare_threshold=0``), so a poll's first run on it costs no planning."""
+    nothing = {"prefix": "", "project_id": 0, "object_id": 0}
+    await connection.execute(_STATUS, nothing)
+    await connection.execute(_PLANT, nothing)
+    await connection.execute(_QUEUE_AHEAD, (JobState.queued.value, "", 0))
+    for shape in POLLED_SERIES_SHAPES:
+        sql, constants = _series_sql(shape)
+        parameters = series_parameters(SeriesQuery(0, plant_ids=(0,), traits=("",) if shape[1] else None))
+        await connection.execute(sql, {**constants, **parameters})
+
+
+#: The series shapes (:func:`~phenomvs.store.series.series_shape`) a dashboard polls: one plant, with and
+#: without a trait filter, over all its dates.
+POLLED_SERIES_SHAPES = ((True, False, False, False), (True, True, False, False))
 
 
 @functools.lru_cache(maxsize=16)
@@ -224,7 +258,7 @@ def _series_sql(shape: tuple[bool, bool, bool, bool]) -> tuple[str, dict]:
     return str(compiled), dict(compiled.params)
 
 
-def read_plant_series(pool: ConnectionPool, key: str, project_id: int, plant_id: int,
+async def read_plant_series(pool: ConnectionPool, key: str, project_id: int, plant_id: int,
                       query: SeriesQuery | None = None, needed: Role = Role.viewer,
                       max_rows: int = MAX_ROWS) -> bytes | None:
     """The JSON document of :func:`phenomvs.store.series.series_json` for the plant ``plant_id`` of the project
@@ -234,15 +268,15 @@ def read_plant_series(pool: ConnectionPool, key: str, project_id: int, plant_id:
     """
     query = replace(query or SeriesQuery(project_id), project_id=project_id, plant_ids=(plant_id,))
 
-    def work(connection: psycopg.Connection) -> bytes | None:
-        columns = _checked(connection, _PLANT, key, project_id, plant_id, needed)
+    async def work(connection: psycopg.AsyncConnection) -> bytes | None:
+        columns = await _checked(connection, _PLANT, key, project_id, plant_id, needed)
         if columns is None:
             return None
         if columns[0] is None:
             raise NotFound(f"plant {plant_id} not found in project {project_id}")
         parameters = series_parameters(query)  # after the checks, as the ORM path: a bad range is refused after a bad key
         sql, constants = _series_sql(series_shape(query))
-        rows = connection.execute(sql, {**constants, **parameters}).fetchall()
+        rows = await (await connection.execute(sql, {**constants, **parameters})).fetchall()
         return series_document(project_id, series_texts(rows, max_rows))
 
-    return pool.run(work)
+    return await pool.run(work)

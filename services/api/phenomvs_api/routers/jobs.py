@@ -146,11 +146,11 @@ def list_jobs(access: Viewer, db: DB, page: Paging,
 async def get_job(project_id: int, job_id: int, request: Request,
                   log: Annotated[int, Query(ge=0, le=1000, description="log entries to include")] = LOG_TAIL):
     # The status poll, the API's hottest route (dashboards poll every job every few seconds). On PostgreSQL the
-    # key, the role and the job come in one prepared statement (phenomvs.store.fastread); elsewhere the role
-    # check (what `Viewer` does), the job and its JSON in one worker-thread trip.
+    # key, the role and the job come in one prepared statement (phenomvs.store.fastread), on the event loop;
+    # elsewhere the role check (what `Viewer` does), the job and its JSON in one worker-thread trip.
     if fast_reads(request) is not None:
-        def read_fast(pool, key: str) -> str | None:
-            job = read_job_status(pool, key, project_id, job_id)
+        async def read_fast(pool, key: str) -> str | None:
+            job = await read_job_status(pool, key, project_id, job_id)
             return None if job is None else job_out(job, job.queue_position, log).model_dump_json()
 
         body = await fast_read(request, read_fast)

@@ -97,8 +97,8 @@ def _read_series(request: Request, fmt: str | None, query_of: Callable[[Session,
 async def plant_series(project_id: int, plant_id: int, request: Request, trait: TraitParam = None,
                        from_: FromParam = None, to: ToParam = None, format: FormatParam = None):
     # Polled by dashboards beside the job status. On PostgreSQL, for JSON of TRAITS.md's traits, the key, role and
-    # plant in one prepared statement and the series in a second (phenomvs.store.fastread); else the role check
-    # and the query in one worker-thread trip.
+    # plant in one prepared statement and the series in a second (phenomvs.store.fastread), on the event loop;
+    # else the role check and the query in one worker-thread trip.
     if fast_reads(request) is not None and not _wants_csv(request, format) and all(map(_known_trait, trait or ())):
         query = SeriesQuery(project_id, traits=tuple(trait) if trait else None, start=from_, end=to)
         body = await fast_read(request, read_plant_series, project_id, plant_id, query)
