@@ -6,6 +6,13 @@ Each polling client holds one keep-alive HTTP/1.1 connection of its own and spea
 streams. httpx's asynchronous client costs a core for about 120 requests a second, so with it the generator,
 not the server, was the bottleneck and its own backlog was what the latencies measured; this client costs a
 small fraction of that. The multipart uploads (10 requests) still go through httpx.
+
+Each client waits ``think_s`` times a factor drawn from [1 - ``think_jitter``, 1 + ``think_jitter``] between
+a response and its next request. With the same wait for all (jitter 0) the clients lock in phase: every client
+held up by one stall comes back in the same instant a wait later, and the next, for the rest of the run, so
+one slow second at the start (200 connections opened, the uploads parsed) replays as a burst every second
+(measured: 20-28 requests in 50 ms after quiet gaps of 150 ms, 13 s after the start). Dashboards on many
+machines do not keep such a phase; load generators draw think times for that reason.
 """
 
 from __future__ import annotations
@@ -85,6 +92,7 @@ async def main(url: str, key: str, spec: dict) -> dict:
     latencies: dict[str, list[float]] = {"status": [], "series": [], "upload": []}
     began: dict[str, list[float]] = {kind: [] for kind in latencies}  # perf_counter() at each request's start
     errors: list[str] = []
+    jitter = spec.get("think_jitter", 0.0)
     stop_at = time.monotonic() + spec["seconds"]
     target = urlsplit(url)
 
@@ -117,7 +125,7 @@ async def main(url: str, key: str, spec: dict) -> dict:
                     record(kind, path, started, None, 200, exc)
                 else:
                     record(kind, path, started, status, 200, body.decode("utf-8", "replace"))
-                await asyncio.sleep(spec["think_s"])
+                await asyncio.sleep(spec["think_s"] * rng.uniform(1 - jitter, 1 + jitter))
         finally:
             await connection.close()
 
@@ -137,6 +145,11 @@ async def main(url: str, key: str, spec: dict) -> dict:
         started = time.monotonic()
         await asyncio.gather(*(poller(i) for i in range(spec["clients"])), *(uploader(i) for i in range(spec["uploads"])))
         elapsed = time.monotonic() - started
+    if spec.get("trace"):  # every request: its kind, the wall-clock time it started, its latency in ms
+        to_wall = time.time() - time.perf_counter()
+        with open(spec["trace"], "w") as trace:
+            trace.writelines(f"{kind} {to_wall + b:.4f} {t * 1000:.2f}\n"
+                             for kind in latencies for b, t in zip(began[kind], latencies[kind]))
     total = sum(len(v) for v in latencies.values())
     # The polls that started once every upload had been answered: the upload burst of the first seconds (10
     # multipart bodies parsed and checked by the API) apart from the steady state of a polled service.

@@ -2,7 +2,8 @@
 private Redis, and a SECOND process on loopback (load_client.py, asyncio httpx) with 200 concurrent clients
 polling job status and pulling plant time series while 10 photo sets upload. Passes when no request fails;
 the latency percentiles are printed (``LOAD {...}``) and written to ``PHENOMVS_LOAD_REPORT`` when set, for
-docs/benchmarks.md (targets: status p99 < 20 ms, time series p99 < 100 ms)."""
+docs/benchmarks.md (targets: status p99 < 20 ms, time series p99 < 100 ms); ``PHENOMVS_LOAD_TRACE`` names a
+file for every request's kind, start time and latency, to find when the slow ones happened."""
 
 from __future__ import annotations
 
@@ -27,6 +28,8 @@ SECONDS = float(os.environ.get("PHENOMVS_LOAD_SECONDS", "20"))
 #: Seconds each client waits between its requests: a dashboard that refreshes every second (most refresh every
 #: 5-30 s). 0.05 turns the test into a saturation run: the server's throughput, with latency = queueing.
 THINK_S = float(os.environ.get("PHENOMVS_LOAD_THINK_S", "1.0"))
+#: Each wait is THINK_S times a factor drawn from [1 - JITTER, 1 + JITTER] (load_client.py says why); 0: all equal.
+THINK_JITTER = float(os.environ.get("PHENOMVS_LOAD_THINK_JITTER", "0.5"))
 #: uvicorn processes of the API, as `phenomvs serve --api-processes` (docker-compose runs 2).
 API_PROCESSES = int(os.environ.get("PHENOMVS_LOAD_API_PROCESSES", "2"))
 UPLOADS = 10
@@ -74,7 +77,8 @@ def _seed(url: str) -> dict:
 def test_200_clients_poll_and_pull_series_while_10_photo_sets_upload_without_errors(pg_url, tmp_path):
     key = admin_key(pg_url)
     spec = {**_seed(pg_url), "clients": CLIENTS, "uploads": UPLOADS, "seconds": SECONDS, "think_s": THINK_S,
-            "photos_per_set": 5}
+            "think_jitter": THINK_JITTER, "photos_per_set": 5,
+            "trace": os.environ.get("PHENOMVS_LOAD_TRACE")}
     (tmp_path / "spec.json").write_text(json.dumps(spec))
     redis = PrivateRedis(tmp_path / "redis")
     redis.start()
@@ -102,7 +106,7 @@ def test_200_clients_poll_and_pull_series_while_10_photo_sets_upload_without_err
                                 timeout=SECONDS + 240)
         assert client.returncode == 0, client.stderr[-2000:]
         result = json.loads(client.stdout.strip().splitlines()[-1])
-        result.update(think_s=THINK_S, api_processes=API_PROCESSES)
+        result.update(think_s=THINK_S, think_jitter=THINK_JITTER, api_processes=API_PROCESSES)
         print(f"LOAD {json.dumps(result)}")
         with httpx.Client(base_url=url, headers=key.headers, timeout=60) as http:
             groups = [http.get(f"/api/v1/projects/{spec['project']}/captures/{c}").json()["groups"]
