@@ -100,9 +100,11 @@ class ConnectionPool:
 
     Run in worker threads, a status poll cost the API process 1.6-1.9 ms of CPU one at a time, on the loop
     (the database's waits awaited) 1.3-1.4 ms; under the load test the threads' hand-offs and the GIL between
-    them and the loop also held polls up behind one another. A connection on which a statement failed is closed, not kept; when one
-    taken from the pool turns out dead (PostgreSQL was restarted) the work runs once more on a fresh one: what
-    SQLAlchemy's pre-ping buys the ORM's sessions at the price of a round trip every time.
+    them and the loop also held polls up behind one another.
+
+    A connection on which a statement failed is closed, not kept; when one taken from the pool turns out dead
+    (PostgreSQL was restarted) the work runs once more on a fresh one: what SQLAlchemy's pre-ping buys the
+    ORM's sessions at the price of a round trip every time.
     """
 
     def __init__(self, conninfo: str, size: int) -> None:
@@ -178,8 +180,8 @@ class ConnectionPool:
         await self._drain()
 
 
-async def _checked(connection: psycopg.AsyncConnection, statement: str, key: str, project_id: int, object_id: int | None,
-             needed: Role) -> tuple | None:
+async def _checked(connection: psycopg.AsyncConnection, statement: str, key: str, project_id: int,
+                   object_id: int | None, needed: Role) -> tuple | None:
     """The row of ``statement`` (an :func:`_access_sql`) past the key and role checks: its target's columns.
 
     None for a key that is not a live key; NotFound or Forbidden as :func:`phenomvs.store.access.grant`.
@@ -198,7 +200,7 @@ async def _checked(connection: psycopg.AsyncConnection, statement: str, key: str
         return None
     if key_row.last_used_at is not last_used_at:  # check_key moved it on
         await connection.execute(_TOUCH_KEY, {"now": key_row.last_used_at, "id": key_id,
-                                        "due": key_row.last_used_at - auth.LAST_USED_RESOLUTION})
+                                              "due": key_row.last_used_at - auth.LAST_USED_RESOLUTION})
     if is_superuser:
         role = Role.admin
     elif role is not None:
@@ -208,7 +210,7 @@ async def _checked(connection: psycopg.AsyncConnection, statement: str, key: str
 
 
 async def read_job_status(pool: ConnectionPool, key: str, project_id: int, job_id: int,
-                    needed: Role = Role.viewer) -> SimpleNamespace | None:
+                          needed: Role = Role.viewer) -> SimpleNamespace | None:
     """The job ``job_id`` of the project, for the caller of the API key string ``key``: an object with the
     attributes of :class:`~phenomvs.store.models.Job` named in :data:`JOB_COLUMNS` and ``queue_position``
     (as :func:`phenomvs.store.jobs.queue_position`).
@@ -259,8 +261,8 @@ def _series_sql(shape: tuple[bool, bool, bool, bool]) -> tuple[str, dict]:
 
 
 async def read_plant_series(pool: ConnectionPool, key: str, project_id: int, plant_id: int,
-                      query: SeriesQuery | None = None, needed: Role = Role.viewer,
-                      max_rows: int = MAX_ROWS) -> bytes | None:
+                            query: SeriesQuery | None = None, needed: Role = Role.viewer,
+                            max_rows: int = MAX_ROWS) -> bytes | None:
     """The JSON document of :func:`phenomvs.store.series.series_json` for the plant ``plant_id`` of the project
     (``query``'s traits and times; its project and plants are these), for the caller of ``key``.
 

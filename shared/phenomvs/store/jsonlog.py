@@ -63,7 +63,9 @@ class _WrittenInThread(logging.Handler):
     def __init__(self, stream: TextIO) -> None:
         super().__init__()
         self._stream = stream
-        self._lines: deque[str] = deque()  # appended by any thread, emptied by the writer alone
+        # Appended by any thread, emptied by the writer alone. Bounded: a log stream stuck for long costs its
+        # oldest lines, not the process's memory (with the plain handler it would stop the process).
+        self._lines: deque[str] = deque(maxlen=100_000)
         self._stopped = threading.Event()
         self._writer = threading.Thread(target=self._write_every_interval, name="phenomvs-log-writer", daemon=True)
         self._writer.start()
