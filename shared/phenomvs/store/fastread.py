@@ -143,7 +143,7 @@ class ConnectionPool:
             return result
         raise AssertionError("unreachable")
 
-    async def fill(self, prepare: Callable[[psycopg.AsyncConnection], Awaitable[None]] | None = None) -> int:
+    async def fill(self, prepare: Callable[[psycopg.AsyncConnection], Awaitable[None]]) -> int:
         """Open the pool's connections now, each handed to ``prepare`` (which runs the statements it will
         serve, so that psycopg prepares them), rather than at the first requests; the number opened.
 
@@ -156,8 +156,7 @@ class ConnectionPool:
             while len(opened) + len(self._idle) < self._size:
                 connection = await self._connect()
                 opened.append(connection)
-                if prepare is not None:
-                    await prepare(connection)
+                await prepare(connection)
         finally:
             for connection in opened:
                 await self._give_back(connection)
@@ -234,6 +233,11 @@ async def read_job_status(pool: ConnectionPool, key: str, project_id: int, job_i
     return await pool.run(work)
 
 
+#: The series shapes (:func:`~phenomvs.store.series.series_shape`) a dashboard polls: one plant, with and
+#: without a trait filter, over all its dates.
+POLLED_SERIES_SHAPES = ((True, False, False, False), (True, True, False, False))
+
+
 async def prepare_polled_statements(connection: psycopg.AsyncConnection) -> None:
     """Run each statement of the polled reads once on ``connection`` with values that match no row: psycopg
     prepares them there (``prepare_threshold=0``), so a poll's first run on it costs no planning."""
@@ -245,11 +249,6 @@ async def prepare_polled_statements(connection: psycopg.AsyncConnection) -> None
         sql, constants = _series_sql(shape)
         parameters = series_parameters(SeriesQuery(0, plant_ids=(0,), traits=("",) if shape[1] else None))
         await connection.execute(sql, {**constants, **parameters})
-
-
-#: The series shapes (:func:`~phenomvs.store.series.series_shape`) a dashboard polls: one plant, with and
-#: without a trait filter, over all its dates.
-POLLED_SERIES_SHAPES = ((True, False, False, False), (True, True, False, False))
 
 
 @functools.lru_cache(maxsize=16)
