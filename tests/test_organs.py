@@ -1,6 +1,7 @@
 """Organ stages end to end on twins in random poses, and the pieces fixed for the issue's bars.
 
-The twins here (seed 41) were not used to tune anything. Their true labels
+The twins here (seed 41) were held out of the tuning until the eighth session,
+which looked at the sweep's seeds 21-42 and held out 51-52. Their true labels
 ride through :func:`measure_plant` as extra point fields, so the scores are
 on exactly the points the pipeline kept; nodes are moved back to the model
 frame and matched as TomatoWUR does (2 cm).
@@ -48,8 +49,10 @@ def test_node_and_leaf_numbers(measured):
         assert abs(got - true) <= 1, (twin.truth["twin"]["stage"], got, true)
         assert m.result["leaf_number"] == got  # one leaf per node: no stray pieces counted as leaves
     exact = np.mean([m.result["node_number"] == t.truth["node_number"] for t, m in measured])
-    # Measured 2 of 4 here (the seedling +1, stage 5 -1); 79-86 % over the 28-twin sweep
-    # (bench/organ_sweep.py): the issue's 90 % is not reached yet.
+    # Measured 3 of 4 here (stage 7: 22 of 23; a leaf taken for a truss, a truss for a leaf, the tiny first
+    # leaf in the second, the two youngest in one region); 85.7 % over the
+    # 42-twin sweep and 50 % on the held-out seeds 51-52 (bench/organ_sweep.py): the issue's 90 % is not
+    # reached yet.
     assert exact >= 0.5
 
 
@@ -134,6 +137,38 @@ def test_soil_joined_to_the_stem_base_is_not_a_leaf():
     assert abs(m.result["leaf_number"] - twin.truth["leaf_number"]) <= 1
     colourless = segment_plant(plant.points, None)
     assert colourless.n_leaves > m.result["leaf_number"]
+
+
+def test_the_youngest_leaf_beside_the_apex_is_not_stem():
+    # Stage 2, seed 31: the youngest leaf stands up beside the stem's short top, 25 degrees off; the
+    # skeleton's path ran on into it and the tube swallowed nine tenths of it: 5 nodes of 6. Measured
+    # after: 77 % of it leaf (the rest its petiole's foot along the stem), its node 0.9 cm off.
+    twin = make_twin(2, 31, 150_000)
+    fields = {"true_label": twin.cloud.fields["label"], "true_instance": twin.cloud.fields["instance"]}
+    m = measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
+    p = m.plant.fields
+    assert m.result["node_number"] == twin.truth["node_number"] == 6
+    youngest = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == 6)
+    assert np.mean(p["label"][youngest] == Organ.LEAF) >= 0.7
+    true_top = np.asarray(twin.truth["twin"]["node_positions"])[-1]
+    to_model = np.linalg.inv(m.transform @ twin.pose)
+    top = m.stem.nodes[-1] @ to_model[:3, :3].T + to_model[:3, 3]
+    assert np.linalg.norm(top - true_top) < 0.02
+
+
+def test_a_leaf_parted_by_the_stem_tube_is_one_leaf():
+    # Stage 6, seed 21: the petiole of leaf 14 runs close along the stem, the tube claims a stretch of
+    # it, and the leaf reached the stem in three places as three regions that touch one another and
+    # leave the stem at one azimuth: 19 leaves of 18 before they were joined.
+    twin = make_twin(6, 21, 150_000)
+    fields = {"true_label": twin.cloud.fields["label"], "true_instance": twin.cloud.fields["instance"]}
+    m = measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
+    p = m.plant.fields
+    assert m.result["leaf_number"] == twin.truth["leaf_number"]
+    assert m.result["node_number"] == twin.truth["node_number"]
+    parted = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == 14)
+    held = np.bincount(p["instance"][parted & (p["label"] == Organ.LEAF)]).max()
+    assert held >= 0.9 * parted.sum()
 
 
 def test_small_fruits_make_a_truss_not_a_leaf():

@@ -97,3 +97,36 @@ def test_shapes_and_errors(stage4):
         segment_plant(p[:100], col[:50])
     seg2 = segment_plant(p[::4], None, SegmentOptions(max_points=8000))
     assert seg2.label.shape == (len(p[::4]),)
+
+
+def _polyline(*legs):
+    """Points every 2 mm along straight legs, each (length m, angle from the vertical in degrees, in x-z)."""
+    points = [np.zeros(3)]
+    for length, degrees in legs:
+        step = 0.002 * np.array([np.sin(np.radians(degrees)), 0.0, np.cos(np.radians(degrees))])
+        for _ in range(int(round(length / 0.002))):
+            points.append(points[-1] + step)
+    return np.array(points)
+
+
+def test_a_path_bent_into_the_youngest_leaf_goes_on_straight():
+    from phenomvs.segment.stem import APEX_STUB, straighten_apex
+
+    bent = _polyline((0.20, 0.0), (0.04, 30.0))  # 20 cm of stem, then 4 cm into a leaf 30 degrees off
+    path, stub_from = straighten_apex(bent)
+    assert stub_from == pytest.approx(0.20, abs=0.006)
+    top = path[path[:, 2] > 0.21]
+    assert len(top) and np.abs(top[:, 0]).max() < 0.003  # carried on along the stem, not into the leaf
+    assert path[-1, 2] == pytest.approx(stub_from + APEX_STUB, abs=0.006)
+    # The stem below the bend keeps the path's own vertices.
+    below = bent[bent[:, 2] < stub_from - 0.002]
+    np.testing.assert_array_equal(path[: len(below)], below)
+
+
+def test_a_straight_or_gently_curved_path_is_left_as_it_is():
+    from phenomvs.segment.stem import straighten_apex
+
+    for path in (_polyline((0.3, 0.0)), _polyline(*[(0.01, a) for a in np.linspace(0.0, 6.0, 30)])):
+        out, stub_from = straighten_apex(path)
+        assert not np.isfinite(stub_from)
+        assert out is path

@@ -32,6 +32,12 @@ SPLIT_AZIMUTH = 60.0
 SPLIT_HEIGHT = 0.008
 #: Fewest contact points on each side of such a gap.
 SPLIT_MIN_SEEDS = 4
+#: Two regions touching by this many neighbour edges, leaving the stem within SAME_LEAF_AZIMUTH degrees
+#: (their points within SAME_LEAF_REACH m of the insertion) at most SAME_LEAF_HEIGHT m apart: one leaf.
+SAME_LEAF_CONTACT = 25
+SAME_LEAF_AZIMUTH = 25.0
+SAME_LEAF_REACH = 0.03
+SAME_LEAF_HEIGHT = 0.10
 
 
 @dataclass(frozen=True)
@@ -125,8 +131,8 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
     tree = cKDTree(q)
 
     # 2. stem
-    path = stem_path(q)
-    axis, radius, stem = fit_stem(q, path, vox, options.noise)
+    path, stub_from = stem_path(q)
+    axis, radius, stem = fit_stem(q, path, vox, options.noise, stub_from=stub_from)
     label = np.full(m, int(Organ.LEAF), dtype=np.int64)
     label[stem] = int(Organ.STEM)
     instance = np.zeros(m, dtype=np.int32)
@@ -151,6 +157,7 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
     noise = leafy & np.isin(region, np.r_[floating, soil])
     label[noise] = int(Organ.BACKGROUND)
     leafy &= ~noise
+    region = _join_split_leaves(q, region, leafy, graph, insert_pt, axis)
     region = _join_fragments(q, region, leafy)
     ped = (region >= 0) & truss[np.maximum(region, 0)] & ~is_fruit
     label[ped] = int(Organ.PEDUNCLE if options.keep_peduncle else Organ.STEM)
@@ -261,6 +268,63 @@ def _branches(q, graph, stem, axis, radius, vox, options):
         ins[r] = pts_r[np.argmin(pts_r[:, 2])]
     region[rest] = reg
     return region, ins[:, 2], ins
+
+
+def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, graph, insertion: np.ndarray,
+                       axis: np.ndarray) -> np.ndarray:
+    """Region ids (M,) with the pieces of one leaf, parted by the stem's tube, joined.
+
+    Where a petiole runs close along the stem, the tube claims a stretch of it
+    and the leaf reaches the stem twice or more, up to 10 cm apart, as regions that
+    still touch each other. Two leaves in contact near the stem are young
+    ones at the apex, and they leave it at different azimuths: the spiral
+    turns 137.5 degrees a node, so only leaves five or eight nodes apart come
+    within about 30 degrees, and those are seldom within 10 cm of height and
+    in contact (on the twins' sweep, none were). So leafy regions
+    joined by at least SAME_LEAF_CONTACT edges of ``graph`` (the analysed
+    points' neighbour graph), whose insertions (``insertion`` (R, 3), per
+    region) lie within SAME_LEAF_HEIGHT of each other and which leave the
+    stem (``axis`` (Q, 3)) within SAME_LEAF_AZIMUTH degrees, are one leaf;
+    it takes the id of its lowest piece, where the petiole starts. Trusses
+    are not leafy and are never joined.
+    """
+    ids = np.unique(region[leafy])
+    if len(ids) < 2:
+        return region
+    g = graph.tocoo()
+    a, b = region[g.row], region[g.col]
+    cross = leafy[g.row] & leafy[g.col] & (a != b)
+    if not cross.any():
+        return region
+    n = len(insertion)
+    lo, hi = np.minimum(a[cross], b[cross]), np.maximum(a[cross], b[cross])
+    links = coo_matrix((np.ones(len(lo)), (lo, hi)), shape=(n, n)).tocsr().tocoo()
+    cand = links.data >= 2 * SAME_LEAF_CONTACT  # each undirected edge is stored both ways
+    if not cand.any():
+        return region
+    r1, r2 = links.row[cand], links.col[cand]
+    _, foot = cKDTree(axis).query(insertion)
+    azimuth = np.full(n, np.nan)
+    for r in np.unique(np.r_[r1, r2]):
+        members = q[leafy & (region == r)]
+        near = members[np.linalg.norm(members - insertion[r], axis=1) < SAME_LEAF_REACH]
+        out = (near if len(near) else members).mean(axis=0) - axis[foot[r]]
+        azimuth[r] = np.degrees(np.arctan2(out[1], out[0]))
+    turn = np.abs((azimuth[r1] - azimuth[r2] + 180.0) % 360.0 - 180.0)
+    same = (turn <= SAME_LEAF_AZIMUTH) & (np.abs(insertion[r1, 2] - insertion[r2, 2]) <= SAME_LEAF_HEIGHT)
+    if not same.any():
+        return region
+    merge = coo_matrix((np.ones(int(same.sum())), (r1[same], r2[same])), shape=(n, n))
+    _, piece = connected_components(merge, directed=False)
+    lowest = {}
+    for r in np.unique(np.r_[r1[same], r2[same]]):
+        c = piece[r]
+        if c not in lowest or insertion[r, 2] < insertion[lowest[c], 2]:
+            lowest[c] = r
+    out = region.copy()
+    for r in np.unique(np.r_[r1[same], r2[same]]):
+        out[leafy & (region == r)] = lowest[piece[r]]
+    return out
 
 
 def _split_insertions(offsets: np.ndarray, cluster: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

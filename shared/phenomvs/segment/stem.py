@@ -8,17 +8,68 @@ from scipy.spatial import cKDTree
 
 from phenomvs.skeleton import Skeleton, skeletonize
 
+#: A bend of the path's top away from the stem's course (degrees) that marks the youngest leaf.
+APEX_KINK = 12.0
+#: The stretch of stem (m, arc length) below a bend whose direction is the stem's course.
+APEX_COURSE = 0.02
+#: The youngest leaf leaves the stem this far below the path's top at most (m), and at least APEX_MIN_LEAF.
+APEX_SEARCH = 0.06
+APEX_MIN_LEAF = 0.01
+#: How far the stem is carried straight on past the bend (m); the tube fit trims it where the stem ends.
+APEX_STUB = 0.025
 
-def stem_path(points: np.ndarray) -> np.ndarray:
-    """Polyline (P, 3) of the main stem, base first, from a level-set skeleton of the whole plant.
+
+def stem_path(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Polyline (P, 3) of the main stem, base first, from a level-set skeleton of the whole plant, and the
+    arc length (m) from which it is carried on straight past a youngest leaf (inf where it is not).
 
     From the root the walk follows, at every junction, the branch that carries
     the most skeleton length above it: the main stem bears every higher leaf,
     so its subtree outweighs any leaf's (the longest path would end in a leaf).
+    Its top is then straightened (:func:`straighten_apex`).
     """
     sk = skeletonize(points, method="levelset")
     root = sk.root if sk.root is not None else sk.lowest_node()
-    return sk.nodes[_heaviest_walk(sk, root)]
+    return straighten_apex(sk.nodes[_heaviest_walk(sk, root)])
+
+
+def straighten_apex(path: np.ndarray) -> tuple[np.ndarray, float]:
+    """The stem's polyline (P, 3), base first, with a youngest leaf at its top replaced by the stem's course,
+    and the arc length (m) where that straight stub begins (inf where the path is left as it is).
+
+    The stem ends in a short, straight stub above its top node; the youngest
+    leaf stands up beside it, 12-40 degrees off, and is longer and heavier, so
+    the skeleton's level sets, which cannot part the two within a centimetre of
+    each other, run on into the leaf: the tube round that path would swallow
+    it and the plant would lose its top node. Where the path's last
+    APEX_SEARCH metres turn away from the course of the APEX_COURSE metres
+    below by more than APEX_KINK degrees (the sharpest such turn, at least
+    APEX_MIN_LEAF below the top), the path above the turn is dropped and the
+    stem carried APEX_STUB metres straight on; the tube fit
+    (:func:`fit_stem`) ends it where its points end. A stem's own gentle
+    bends turn a few degrees over such lengths.
+    """
+    if len(path) < 3:
+        return path, np.inf
+    step = 0.002
+    dense, arc = resample(path, step)
+    top = arc[-1]
+    kinks = np.flatnonzero((arc >= max(top - APEX_SEARCH, APEX_COURSE)) & (arc <= top - APEX_MIN_LEAF))
+    if not len(kinks):
+        return path, np.inf
+    below = dense[kinks] - dense[np.searchsorted(arc, arc[kinks] - APEX_COURSE)]
+    above = dense[-1] - dense[kinks]
+    below /= np.linalg.norm(below, axis=1, keepdims=True) + 1e-12
+    above /= np.linalg.norm(above, axis=1, keepdims=True) + 1e-12
+    angle = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", below, above), -1.0, 1.0)))
+    best = int(np.argmax(angle))
+    if angle[best] < APEX_KINK:
+        return path, np.inf
+    k = kinks[best]
+    stub = dense[k] + np.outer(np.arange(1, int(np.ceil(APEX_STUB / step)) + 1) * step, below[best])
+    # The path's own vertices below the bend, so that the stem below it is fitted as before.
+    vertex_arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))]
+    return np.vstack([path[vertex_arc < arc[k]], dense[k], stub]), float(arc[k])
 
 
 def _heaviest_walk(sk: Skeleton, root: int, share: float = 0.35, look: int = 4) -> np.ndarray:
@@ -96,8 +147,33 @@ def running_median(values: np.ndarray, window: int) -> np.ndarray:
             return np.nanmedian(values[idx], axis=1)
 
 
-def fit_stem(points: np.ndarray, path: np.ndarray, spacing: float, noise: float, iterations: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+#: A stem slice's radius may exceed the median radius of the SWELL_REACH metres of stem below it this many times.
+SWELL_FACTOR = 1.3
+SWELL_REACH = 0.02
+
+
+def no_upward_swelling(radius: np.ndarray, window: int, start: int = 1, factor: float = SWELL_FACTOR) -> np.ndarray:
+    """Radii (Q,) along the axis, base first, from slice ``start`` up each capped at ``factor`` x the median
+    of the ``window`` slices below it.
+
+    The stub that :func:`straighten_apex` carries on past a bend is the
+    stem's course, not a path through points: it runs beside the top leaves,
+    and where it passes close to a blade the slice's radius would take in the
+    blade, and grow with every iteration of the fit. A stem does not thicken
+    upward.
+    """
+    out = np.asarray(radius, dtype=np.float64).copy()
+    for j in range(max(start, 1), len(out)):
+        out[j] = min(out[j], factor * float(np.median(out[max(0, j - window) : j])))
+    return out
+
+
+def fit_stem(points: np.ndarray, path: np.ndarray, spacing: float, noise: float, iterations: int = 3,
+             stub_from: float = np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Tube model of the stem round a first path.
+
+    ``stub_from`` is the arc length (m) from which the path is a stub carried
+    on straight (:func:`straighten_apex`); the tube does not widen there.
 
     Returns ``(axis, radius, member)``: the refitted axis (Q, 3) sampled
     along its length, the local radius (Q,) there, and a boolean mask (N,)
@@ -110,6 +186,7 @@ def fit_stem(points: np.ndarray, path: np.ndarray, spacing: float, noise: float,
     """
     step = max(3.0 * spacing, 0.004)
     axis, _ = resample(path, step)
+    stub = int(np.ceil(stub_from / step)) if np.isfinite(stub_from) else len(axis)
     # First radius guess: the spread of the lowest slice round the base.
     base = points[np.linalg.norm(points - axis[0], axis=1) < 0.03]
     r0 = 0.004
@@ -136,6 +213,8 @@ def fit_stem(points: np.ndarray, path: np.ndarray, spacing: float, noise: float,
         r = running_median(r, 7)
         r = np.where(np.isfinite(r), r, np.nanmedian(r) if np.isfinite(r).any() else r0)
         radius = np.clip(r, 0.0008, 0.03)
+        if stub < len(radius):
+            radius = no_upward_swelling(radius, max(3, int(round(SWELL_REACH / step))), start=stub)
         member = ok & (dist < 1.35 * radius[np.minimum(near, len(axis) - 1)] + 1.5 * noise)
         # Recentre: centroid of the claimed points of each slice.
         nm = near[member]
