@@ -49,11 +49,9 @@ def test_node_and_leaf_numbers(measured):
         assert abs(got - true) <= 1, (twin.truth["twin"]["stage"], got, true)
         assert m.result["leaf_number"] == got  # one leaf per node: no stray pieces counted as leaves
     exact = np.mean([m.result["node_number"] == t.truth["node_number"] for t, m in measured])
-    # Measured 3 of 4 here (stage 7: 22 of 23; a leaf taken for a truss, a truss for a leaf, the tiny first
-    # leaf in the second, the two youngest in one region); 85.7 % over the
-    # 42-twin sweep and 50 % on the held-out seeds 51-52 (bench/organ_sweep.py): the 90 % is not
-    # reached yet.
-    assert exact >= 0.5
+    # Measured 4 of 4 here; 90.5 % over the 42-twin sweep of seeds 21-42 but 57 % on the held-out seeds
+    # 51-52 (bench/organ_sweep.py): the 90 % is not reached on plants the rules were not fitted to.
+    assert exact >= 0.75
 
 
 @pytest.mark.slow
@@ -169,6 +167,19 @@ def test_a_leaf_parted_by_the_stem_tube_is_one_leaf():
     parted = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == 14)
     held = np.bincount(p["instance"][parted & (p["label"] == Organ.LEAF)]).max()
     assert held >= 0.9 * parted.sum()
+
+
+def test_fruit_resting_on_a_leaf_does_not_make_it_a_truss():
+    # Stage 6, seed 41: the truss above leaf 11 hangs its fruit onto the blade; the split by insertion gave
+    # the fruit to the leaf's region, a quarter fruit made it a "truss", and the leaf was lost (18 of 19).
+    twin = make_twin(6, 41, 150_000)
+    fields = {"true_label": twin.cloud.fields["label"], "true_instance": twin.cloud.fields["instance"]}
+    m = measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
+    p = m.plant.fields
+    assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
+    under = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == 11)
+    assert np.mean(p["label"][under] == Organ.LEAF) >= 0.9
+    assert m.result["fruit_count"] >= 1
 
 
 def test_small_fruits_make_a_truss_not_a_leaf():

@@ -38,6 +38,11 @@ SAME_LEAF_CONTACT = 25
 SAME_LEAF_AZIMUTH = 25.0
 SAME_LEAF_REACH = 0.03
 SAME_LEAF_HEIGHT = 0.10
+#: A point whose STALK_NEIGHBOURS nearest neighbours spread along one line more than this (linearity) is on a stalk.
+STALK_LINEARITY = 0.8
+STALK_NEIGHBOURS = 12
+#: Share of a fruit-bearing region's other points on a stalk that makes it a truss.
+STALK_SHARE = 0.09
 
 
 @dataclass(frozen=True)
@@ -94,7 +99,7 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
        non-stem points); an insertion is a cluster of points touching the
        tube. Leaves are numbered by insertion height.
     4. Fruit: compact round blobs (sphere fit, diameter in ``fruit_diameter``),
-       redness as a supporting hint; a branch that carries fruit is a truss,
+       redness as a supporting hint; a branch that carries fruit on a stalk is a truss,
        its non-fruit points are PEDUNCLE (or STEM, see ``keep_peduncle``).
        A small fuzzy ball left over (an MVS floater touching the plant) is
        BACKGROUND, not a leaf.
@@ -150,7 +155,7 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
     if n_reg and is_fruit.any():
         reg_f = np.bincount(region[is_fruit & (region >= 0)], minlength=n_reg)
         reg_n = np.bincount(region[region >= 0], minlength=n_reg)
-        truss[: n_reg] = reg_f > 0.25 * reg_n
+        truss[: n_reg] = (reg_f > 0.25 * reg_n) & _stalks(q, region, is_fruit, n_reg, tree)
     leafy = (region >= 0) & ~truss[np.maximum(region, 0)] & ~is_fruit
     floating = _floaters(q, region, np.unique(region[leafy]), options)
     soil = _soil(q, qc, region, np.unique(region[leafy]))
@@ -268,6 +273,22 @@ def _branches(q, graph, stem, axis, radius, vox, options):
         ins[r] = pts_r[np.argmin(pts_r[:, 2])]
     region[rest] = reg
     return region, ins[:, 2], ins
+
+
+def _stalks(q: np.ndarray, region: np.ndarray, is_fruit: np.ndarray, n: int, tree: cKDTree) -> np.ndarray:
+    """Whether each region's points beside its fruit hold a stalk (n,): a STALK_SHARE of them locally linear.
+
+    A truss is a peduncle with fruit on pedicels; a quarter of fruit among a
+    region's points is not enough to call it one, since the fruit of a truss
+    hanging over a leaf rests on the blade and the split by insertion can give
+    it to the leaf's region. Blades are sheets: on the twins the other points
+    of leaves carrying fruit were 5-7 % linear, those of trusses 11-82 % (less
+    where fruit went unfound and counts among them).
+    """
+    plain = (region >= 0) & ~is_fruit
+    linear = pca_features(q, STALK_NEIGHBOURS, tree)["linearity"] > STALK_LINEARITY
+    counts = np.bincount(region[plain], minlength=n)
+    return np.bincount(region[plain & linear], minlength=n) >= STALK_SHARE * counts
 
 
 def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, graph, insertion: np.ndarray,
