@@ -130,3 +130,15 @@ def test_a_straight_or_gently_curved_path_is_left_as_it_is():
         out, stub_from = straighten_apex(path)
         assert not np.isfinite(stub_from)
         assert out is path
+
+
+def test_pca_features_at_some_points_are_theirs_among_all():
+    from phenomvs.segment.features import pca_features
+
+    points = np.random.default_rng(3).normal(size=(500, 3)) * [0.05, 0.01, 0.002]
+    every = pca_features(points, 12)
+    some = np.arange(0, 500, 7)
+    at = pca_features(points, 12, at=some)
+    for name in ("linearity", "planarity", "scattering", "verticality"):
+        np.testing.assert_allclose(at[name], every[name][some])
+    assert pca_features(points, 12, at=some[:0])["linearity"].shape == (0,)

@@ -155,7 +155,8 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
     if n_reg and is_fruit.any():
         reg_f = np.bincount(region[is_fruit & (region >= 0)], minlength=n_reg)
         reg_n = np.bincount(region[region >= 0], minlength=n_reg)
-        truss[: n_reg] = (reg_f > 0.25 * reg_n) & _stalks(q, region, is_fruit, n_reg, tree)
+        carries = reg_f > 0.25 * reg_n
+        truss[: n_reg] = carries & _stalks(q, region, is_fruit, carries, tree)
     leafy = (region >= 0) & ~truss[np.maximum(region, 0)] & ~is_fruit
     floating = _floaters(q, region, np.unique(region[leafy]), options)
     soil = _soil(q, qc, region, np.unique(region[leafy]))
@@ -275,8 +276,9 @@ def _branches(q, graph, stem, axis, radius, vox, options):
     return region, ins[:, 2], ins
 
 
-def _stalks(q: np.ndarray, region: np.ndarray, is_fruit: np.ndarray, n: int, tree: cKDTree) -> np.ndarray:
-    """Whether each region's points beside its fruit hold a stalk (n,): a STALK_SHARE of them locally linear.
+def _stalks(q: np.ndarray, region: np.ndarray, is_fruit: np.ndarray, asked: np.ndarray, tree: cKDTree) -> np.ndarray:
+    """Whether each region's points beside its fruit hold a stalk (R,): a STALK_SHARE of them locally linear;
+    found for the regions ``asked`` (R,) about, False for the others.
 
     A truss is a peduncle with fruit on pedicels; a quarter of fruit among a
     region's points is not enough to call it one, since the fruit of a truss
@@ -285,10 +287,11 @@ def _stalks(q: np.ndarray, region: np.ndarray, is_fruit: np.ndarray, n: int, tre
     of leaves carrying fruit were 5-7 % linear, those of trusses 11-82 % (less
     where fruit went unfound and counts among them).
     """
-    plain = (region >= 0) & ~is_fruit
-    linear = pca_features(q, STALK_NEIGHBOURS, tree)["linearity"] > STALK_LINEARITY
+    n = len(asked)
+    plain = np.flatnonzero((region >= 0) & ~is_fruit & asked[np.maximum(region, 0)])
+    linear = pca_features(q, STALK_NEIGHBOURS, tree, at=plain)["linearity"] > STALK_LINEARITY
     counts = np.bincount(region[plain], minlength=n)
-    return np.bincount(region[plain & linear], minlength=n) >= STALK_SHARE * counts
+    return asked & (np.bincount(region[plain[linear]], minlength=n) >= STALK_SHARE * counts)
 
 
 def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, graph, insertion: np.ndarray,
@@ -309,8 +312,7 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     it takes the id of its lowest piece, where the petiole starts. Trusses
     are not leafy and are never joined.
     """
-    ids = np.unique(region[leafy])
-    if len(ids) < 2:
+    if len(np.unique(region[leafy])) < 2:
         return region
     g = graph.tocoo()
     a, b = region[g.row], region[g.col]
@@ -337,15 +339,13 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
         return region
     merge = coo_matrix((np.ones(int(same.sum())), (r1[same], r2[same])), shape=(n, n))
     _, piece = connected_components(merge, directed=False)
-    lowest = {}
-    for r in np.unique(np.r_[r1[same], r2[same]]):
-        c = piece[r]
-        if c not in lowest or insertion[r, 2] < insertion[lowest[c], 2]:
-            lowest[c] = r
-    out = region.copy()
-    for r in np.unique(np.r_[r1[same], r2[same]]):
-        out[leafy & (region == r)] = lowest[piece[r]]
-    return out
+    joined = np.unique(np.r_[r1[same], r2[same]])
+    lowest: dict[int, int] = {}
+    for r in joined[np.argsort(insertion[joined, 2], kind="stable")]:
+        lowest.setdefault(int(piece[r]), int(r))
+    to = np.arange(n)
+    to[joined] = [lowest[int(piece[r])] for r in joined]
+    return np.where(leafy, to[np.maximum(region, 0)], region)
 
 
 def _split_insertions(offsets: np.ndarray, cluster: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -8,17 +8,21 @@ from scipy.spatial import cKDTree
 from phenomvs.cloud.ground import excess_green
 
 
-def pca_features(points: np.ndarray, k: int, tree: cKDTree | None = None) -> dict[str, np.ndarray]:
+def pca_features(points: np.ndarray, k: int, tree: cKDTree | None = None,
+                 at: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Shape of each point's ``k``-neighbourhood from its covariance eigenvalues l1 >= l2 >= l3.
 
     ``linearity`` (l1-l2)/l1, ``planarity`` (l2-l3)/l1, ``scattering`` l3/l1,
     ``verticality`` |z| of the main direction (1 vertical), ``normal`` (N, 3)
-    the direction of least spread, each (N,).
+    the direction of least spread, each (N,). ``tree`` is one of ``points``;
+    ``at`` (indices into ``points``) asks for those points' shapes only (each
+    among all the points), and the arrays are then (len(at),).
     """
-    n = len(points)
-    k = int(min(k, n))
+    k = int(min(k, len(points)))
     tree = cKDTree(points) if tree is None else tree
-    _, idx = tree.query(points, k=k)
+    centres = points if at is None else points[at]
+    n = len(centres)
+    _, idx = tree.query(centres, k=k)
     idx = idx.reshape(n, k)
     nb = points[idx] - points[idx].mean(axis=1, keepdims=True)
     cov = np.einsum("nki,nkj->nij", nb, nb) / k
