@@ -18,6 +18,7 @@ machines do not keep such a phase; load generators draw think times for that rea
 from __future__ import annotations
 
 import asyncio
+import gc
 import io
 import json
 import random
@@ -131,8 +132,13 @@ async def main(url: str, key: str, spec: dict) -> dict:
 
     async with httpx.AsyncClient(base_url=url, headers=headers, timeout=60.0) as http:
 
+        # The photos are made before the clock starts: encoding 50 JPEGs is the generator's own work, and done on
+        # this loop in the first instant of the run it would delay the clients' first polls and be timed as theirs.
+        photo_sets = [[("files", (f"upper/{j:02d}.jpg", _photo(100 * i + j))) for j in range(spec["photos_per_set"])]
+                      for i in range(spec["uploads"])]
+
         async def uploader(i: int) -> None:
-            files = [("files", (f"upper/{j:02d}.jpg", _photo(100 * i + j))) for j in range(spec["photos_per_set"])]
+            files = photo_sets[i]
             path = f"/api/v1/projects/{project}/captures/{captures[i]}/photos"
             started = time.perf_counter()
             try:
@@ -142,6 +148,11 @@ async def main(url: str, key: str, spec: dict) -> dict:
             else:
                 record("upload", path, started, response.status_code, 201, response.text)
 
+        # Like timeit, keep this process's garbage collector off the clock: everything made so far (the libraries,
+        # the photos, the clients' state) is frozen, so a collection of the oldest generation does not pause the
+        # clients in the middle of the run and add its pause to whichever requests are in flight.
+        gc.collect()
+        gc.freeze()
         started = time.monotonic()
         await asyncio.gather(*(poller(i) for i in range(spec["clients"])), *(uploader(i) for i in range(spec["uploads"])))
         elapsed = time.monotonic() - started

@@ -396,3 +396,43 @@ def test_a_served_app_freezes_its_start_up_objects_and_a_test_app_does_not(app, 
             assert gc.get_freeze_count() > 10_000  # the libraries' modules, classes and functions at least
     finally:
         gc.unfreeze()
+
+
+def test_a_served_app_prepares_every_route_before_its_first_request(settings, monkeypatch):
+    # FastAPI prepares a route's handling (pydantic adapters of its parameters and response) the first time a
+    # request is compared with it: under load each API process's first poll and first upload paid for the
+    # routes before them (75-190 ms), and the polls beside them waited. A served app prepares all at start-up.
+    import gc
+
+    import pydantic
+    from fastapi.testclient import TestClient
+
+    from phenomvs_api.app import SERVED_ENV, create_app
+
+    built = []
+    adapter_init = pydantic.TypeAdapter.__init__
+
+    def counted(self, *args, **kwargs):
+        built.append(args[0] if args else kwargs.get("type"))
+        adapter_init(self, *args, **kwargs)
+
+    monkeypatch.setattr(pydantic.TypeAdapter, "__init__", counted)
+
+    def first_requests_build(served: bool) -> int:
+        if served:
+            monkeypatch.setenv(SERVED_ENV, "1")
+        else:
+            monkeypatch.delenv(SERVED_ENV, raising=False)
+        try:
+            with TestClient(create_app(settings)) as client:
+                built.clear()
+                assert client.get(f"{API}/projects/1/jobs/1").status_code == 401  # routed, then refused
+                assert client.get(f"{API}/projects/1/captures/1/artifacts").status_code == 401
+                assert client.get("/brapi/v2/serverinfo").status_code in (200, 401)
+                assert client.get(f"{API}/no-such-route").status_code == 404  # compared with every route
+                return len(built)
+        finally:
+            gc.unfreeze()  # a served app froze its start-up objects
+
+    assert first_requests_build(served=False) > 50  # the control: left to the first requests, they build
+    assert first_requests_build(served=True) == 0

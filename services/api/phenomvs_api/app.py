@@ -78,6 +78,37 @@ async def open_polled_connections(pool: ConnectionPool) -> None:
         log.warning("the fast reads' connections are opened on demand: PostgreSQL is not reachable (%s)", exc)
 
 
+#: Paths that match no route, one under each prefix the routers are included with: asked of the router at
+#: start-up, each walks every route below it (a path is compared with the routes in order until one matches).
+UNROUTED_PATHS = (f"{API_PREFIX}/\x00", f"{brapi.BRAPI_PREFIX}/\x00", "/\x00")
+
+
+async def prepare_routes(app: FastAPI) -> None:
+    """Have FastAPI prepare every route's request handling now instead of on the first request that passes it.
+
+    FastAPI (0.16x) builds an included route's handling (its parameters' and response's pydantic adapters,
+    1-3 ms of CPU a route) the first time a request is compared with it: each process's first status poll
+    paid 25-40 ms for the 12 routes before it, its first upload more, 75-190 ms in all under load, while the
+    polls that arrived beside them waited (the load test's first second). One request that matches nothing,
+    under each prefix, is compared with every route and so prepares all 86; its 404 goes to no one, and no
+    middleware sees it (no access-log line, no metric). The middleware stack is built here too, for the same
+    reason.
+    """
+
+    async def receive() -> dict:
+        return {"type": "http.request", "body": b"", "more_body": False}
+
+    async def send(message: dict) -> None:
+        pass
+
+    for path in UNROUTED_PATHS:
+        await app.router({"type": "http", "asgi": {"version": "3.0"}, "http_version": "1.1", "method": "GET",
+                          "scheme": "http", "path": path, "raw_path": path.encode(), "root_path": "",
+                          "query_string": b"", "headers": [], "client": None, "server": None}, receive, send)
+    if app.middleware_stack is None:
+        app.middleware_stack = app.build_middleware_stack()
+
+
 def freeze_startup_objects() -> None:
     """Leave everything alive at start-up (the imported libraries, the app) out of later garbage collections.
 
@@ -111,6 +142,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         if os.environ.get(SERVED_ENV) == "1":  # set by `phenomvs serve`; a test's in-process app stays lazy
             if app.state.fast_reads is not None:
                 await open_polled_connections(app.state.fast_reads)
+            await prepare_routes(app)
             freeze_startup_objects()  # last: what the start-up made is frozen with the rest
         try:
             yield
