@@ -169,6 +169,37 @@ def test_a_leaf_parted_by_the_stem_tube_is_one_leaf():
     assert held >= 0.9 * parted.sum()
 
 
+def _leaves_holding(p, true_leaf: int, at_least: int = 50) -> int:
+    """How many predicted leaves hold at least ``at_least`` points of the true leaf ``true_leaf``."""
+    mine = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == true_leaf) & (p["label"] == Organ.LEAF)
+    return int(np.sum(np.bincount(p["instance"][mine]) >= at_least))
+
+
+def test_a_stretch_of_petiole_cut_off_by_the_tube_joins_its_leaf():
+    # Stage 2, seed 62: the tube claims a stretch of leaf 5's petiole; the 115 points of petiole below it
+    # (reaching 1.5 cm from where they touch the stem, held by the rest of the leaf along their length)
+    # made a leaf of their own, 60 degrees of azimuth from the rest: 7 leaves of 6 before.
+    twin = make_twin(2, 62, 150_000)
+    fields = {"true_label": twin.cloud.fields["label"], "true_instance": twin.cloud.fields["instance"]}
+    m = measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
+    assert _leaves_holding(m.plant.fields, 5) == 1
+    assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
+
+
+def test_a_small_whole_leaf_touching_a_larger_one_stays_a_leaf():
+    # Stage 4, seed 52: the lowest leaf (650 points) lies against leaf 3 along much of its length; it is
+    # small beside it like a cut-off stretch of petiole, but it reaches 11 cm from the stem, not 4: joined,
+    # the plant had 12 leaves of 13.
+    twin = make_twin(4, 52, 150_000)
+    fields = {"true_label": twin.cloud.fields["label"], "true_instance": twin.cloud.fields["instance"]}
+    m = measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
+    p = m.plant.fields
+    lowest = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == 1) & (p["label"] == Organ.LEAF)
+    third = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == 3) & (p["label"] == Organ.LEAF)
+    assert np.bincount(p["instance"][lowest]).argmax() != np.bincount(p["instance"][third]).argmax()
+    assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
+
+
 def test_fruit_resting_on_a_leaf_does_not_make_it_a_truss():
     # Stage 6, seed 41: the truss above leaf 11 hangs its fruit onto the blade; the split by insertion gave
     # the fruit to the leaf's region, a quarter fruit made it a "truss", and the leaf was lost (18 of 19).

@@ -38,6 +38,12 @@ SAME_LEAF_CONTACT = 25
 SAME_LEAF_AZIMUTH = 25.0
 SAME_LEAF_REACH = 0.03
 SAME_LEAF_HEIGHT = 0.10
+#: A piece that reaches at most PIECE_REACH m from its insertion, at most PIECE_SHARE of the size of a leafy region
+#: that touches it by at least PIECE_CONTACT neighbour edges per point of the piece, inserted at most
+#: SAME_LEAF_HEIGHT apart: a stretch of that leaf's petiole.
+PIECE_REACH = 0.04
+PIECE_SHARE = 0.25
+PIECE_CONTACT = 0.25
 #: A point whose STALK_NEIGHBOURS nearest neighbours spread along one line more than this (linearity) is on a stalk.
 STALK_LINEARITY = 0.8
 STALK_NEIGHBOURS = 12
@@ -311,6 +317,14 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     stem (``axis`` (Q, 3)) within SAME_LEAF_AZIMUTH degrees, are one leaf;
     it takes the id of its lowest piece, where the petiole starts. Trusses
     are not leafy and are never joined.
+
+    The tube can also cut off a short stretch of petiole below it: a piece
+    hugging the stem, whose azimuth there means little (it left the stem
+    40-60 degrees from the rest of its leaf). Such a piece reaches at most
+    PIECE_REACH from its insertion, is at most PIECE_SHARE of the region it
+    touches and is held by it along its length (PIECE_CONTACT edges a point);
+    it joins that region whatever its azimuth. A small whole leaf lying
+    against another reaches farther (the lowest leaves: 10 cm and more).
     """
     if len(np.unique(region[leafy])) < 2:
         return region
@@ -322,10 +336,22 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     n = len(insertion)
     lo, hi = np.minimum(a[cross], b[cross]), np.maximum(a[cross], b[cross])
     links = coo_matrix((np.ones(len(lo)), (lo, hi)), shape=(n, n)).tocsr().tocoo()
-    cand = links.data >= 2 * SAME_LEAF_CONTACT  # each undirected edge is stored both ways
+    contact = links.data / 2  # each undirected edge is stored both ways
+    # A short stretch of petiole cut off by the tube hugs the stem, where its own azimuth means little; it is
+    # known by being short, small beside the region it touches, and held by it along much of its length.
+    size = np.bincount(region[leafy], minlength=n)
+    reach = np.zeros(n)
+    leafy_at = np.flatnonzero(leafy)
+    np.maximum.at(reach, region[leafy_at], np.linalg.norm(q[leafy_at] - insertion[region[leafy_at]], axis=1))
+    stub = np.where(size[links.row] <= size[links.col], links.row, links.col)
+    whole = np.where(stub == links.row, links.col, links.row)
+    held = ((reach[stub] <= PIECE_REACH) & (size[stub] <= PIECE_SHARE * size[whole])
+            & (contact >= PIECE_CONTACT * size[stub]))
+    touching = contact >= SAME_LEAF_CONTACT
+    cand = touching | held
     if not cand.any():
         return region
-    r1, r2 = links.row[cand], links.col[cand]
+    r1, r2, touching, held = links.row[cand], links.col[cand], touching[cand], held[cand]
     _, foot = cKDTree(axis).query(insertion)
     azimuth = np.full(n, np.nan)
     for r in np.unique(np.r_[r1, r2]):
@@ -334,7 +360,8 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
         out = (near if len(near) else members).mean(axis=0) - axis[foot[r]]
         azimuth[r] = np.degrees(np.arctan2(out[1], out[0]))
     turn = np.abs((azimuth[r1] - azimuth[r2] + 180.0) % 360.0 - 180.0)
-    same = (turn <= SAME_LEAF_AZIMUTH) & (np.abs(insertion[r1, 2] - insertion[r2, 2]) <= SAME_LEAF_HEIGHT)
+    rise = np.abs(insertion[r1, 2] - insertion[r2, 2])
+    same = (touching & (turn <= SAME_LEAF_AZIMUTH) | held) & (rise <= SAME_LEAF_HEIGHT)
     if not same.any():
         return region
     merge = coo_matrix((np.ones(int(same.sum())), (r1[same], r2[same])), shape=(n, n))
