@@ -200,6 +200,21 @@ def test_a_small_whole_leaf_touching_a_larger_one_stays_a_leaf():
     assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
 
 
+def test_the_youngest_leaf_joined_to_the_next_through_the_stem_tip_is_a_leaf_apart():
+    # Stage 4, seed 72: above the tube's end the stem's tip is a ring of points touching the axis; with it the
+    # contacts of leaves 12 and 13 (the youngest, 125 points, turned 140 degrees from 12) made one cluster and
+    # one leaf: 12 leaves of 13.
+    twin = make_twin(4, 72, 150_000)
+    fields = {"true_label": twin.cloud.fields["label"], "true_instance": twin.cloud.fields["instance"]}
+    m = measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
+    p = m.plant.fields
+    youngest = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == 13) & (p["label"] == Organ.LEAF)
+    next_one = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == 12) & (p["label"] == Organ.LEAF)
+    assert youngest.sum() >= 0.8 * ((p["true_label"] == Organ.LEAF) & (p["true_instance"] == 13)).sum()
+    assert np.bincount(p["instance"][youngest]).argmax() != np.bincount(p["instance"][next_one]).argmax()
+    assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
+
+
 def test_fruit_resting_on_a_leaf_does_not_make_it_a_truss():
     # Stage 6, seed 41: the truss above leaf 11 hangs its fruit onto the blade; the split by insertion gave
     # the fruit to the leaf's region, a quarter fruit made it a "truss", and the leaf was lost (18 of 19).

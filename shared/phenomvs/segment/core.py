@@ -44,6 +44,17 @@ SAME_LEAF_HEIGHT = 0.10
 PIECE_REACH = 0.04
 PIECE_SHARE = 0.25
 PIECE_CONTACT = 0.25
+#: ... and leaving the stem on the same side, within PIECE_TURN degrees (the youngest leaf beside the next
+#: one at the apex is as small and as held by it, and turned 137.5 degrees from it).
+PIECE_TURN = 90.0
+#: Pieces of a region at the apex, apart once the stem's tip is taken out, that leave the stem (their points within
+#: APEX_PART_BAND m of their closest approach to it) and lie at least APEX_PART_TURN degrees apart are leaves apart:
+#: consecutive leaves turn 137.5 degrees; the pieces of one leaf whose petiole hugs the stem were up to 117 degrees
+#: apart on the twins (stage 2, seed 62). A younger leaf is smaller than the one below it: a piece parted off is at
+#: most APEX_PART_SHARE of the largest.
+APEX_PART_TURN = 125.0
+APEX_PART_BAND = 0.01
+APEX_PART_SHARE = 0.5
 #: A point whose STALK_NEIGHBOURS nearest neighbours spread along one line more than this (linearity) is on a stalk.
 STALK_LINEARITY = 0.8
 STALK_NEIGHBOURS = 12
@@ -257,17 +268,24 @@ def _branches(q, graph, stem, axis, radius, vox, options):
     if small.any() and (~small).any():
         _, j = cKDTree(q[rest][~small]).query(q[rest][small])
         reg[small] = reg[~small][j]
-    # one leaf touching the tube in two nearby places: regions in contact whose insertions are close
+    # the youngest leaves at the apex, joined only through the stem's tip above the tube, are leaves apart
+    reg = _part_apex_leaves(q[rest], sub, reg, touch, reach_axis[near_ax], float(axis[-1, 2]),
+                            max(options.min_leaf_points, 1))
+    # one leaf touching the tube in two nearby places: regions in contact whose insertions are close, on one
+    # side of the stem (at the apex the youngest leaves' insertions are as close, on opposite sides)
     _, reg = np.unique(reg, return_inverse=True)
     nr = int(reg.max()) + 1
     cnt, ins = _insertions(reg, seeds, q[rest], nr)
+    side = _seed_azimuths(reg[seeds], q[rest][seeds] - reach_axis[near_ax[seeds]], nr)
     a, b = reg[g.row], reg[g.col]
     cross = a < b
     if cross.any():
         links = coo_matrix((np.ones(int(cross.sum())), (a[cross], b[cross])), shape=(nr, nr)).tocsr().tocoo()
         close = 2.0 * float(np.median(radius)) + 2.0 * vox
         r1, r2 = links.row, links.col
-        joined = (links.data >= 3) & (cnt[r1] > 0) & (cnt[r2] > 0) & (np.linalg.norm(ins[r1] - ins[r2], axis=1) < close)
+        turn = np.abs((side[r1] - side[r2] + 180.0) % 360.0 - 180.0)
+        joined = ((links.data >= 3) & (cnt[r1] > 0) & (cnt[r2] > 0)
+                  & (np.linalg.norm(ins[r1] - ins[r2], axis=1) < close) & ~(turn >= SPLIT_AZIMUTH))
         merge = coo_matrix((np.ones(int(joined.sum())), (r1[joined], r2[joined])), shape=(nr, nr))
         reg = connected_components(merge, directed=False)[1][reg]
     _, reg = np.unique(reg, return_inverse=True)
@@ -361,7 +379,7 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
         azimuth[r] = np.degrees(np.arctan2(out[1], out[0]))
     turn = np.abs((azimuth[r1] - azimuth[r2] + 180.0) % 360.0 - 180.0)
     rise = np.abs(insertion[r1, 2] - insertion[r2, 2])
-    same = (touching & (turn <= SAME_LEAF_AZIMUTH) | held) & (rise <= SAME_LEAF_HEIGHT)
+    same = (touching & (turn <= SAME_LEAF_AZIMUTH) | held & (turn < PIECE_TURN)) & (rise <= SAME_LEAF_HEIGHT)
     if not same.any():
         return region
     merge = coo_matrix((np.ones(int(same.sum())), (r1[same], r2[same])), shape=(n, n))
@@ -441,6 +459,82 @@ def _apex_extension(axis: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, n
     k = int(np.ceil(APEX_REACH / step))
     ext = axis[-1] + np.outer(np.arange(1, k + 1) * step, back / norm)
     return np.vstack([axis, ext]), np.r_[radius, np.full(k, radius[-1])]
+
+
+def _seed_azimuths(seed_region: np.ndarray, offsets: np.ndarray, n: int) -> np.ndarray:
+    """Azimuth (n,), degrees, at which each region's seeds leave the stem: the direction of the sum of their
+    offsets' horizontal unit vectors (``offsets`` (S, 3) from the axis, ``seed_region`` (S,)); NaN without seeds.
+    """
+    flat = offsets[:, :2] / (np.linalg.norm(offsets[:, :2], axis=1, keepdims=True) + 1e-12)
+    x = np.bincount(seed_region, weights=flat[:, 0], minlength=n)
+    y = np.bincount(seed_region, weights=flat[:, 1], minlength=n)
+    return np.where(np.bincount(seed_region, minlength=n) > 0, np.degrees(np.arctan2(y, x)), np.nan)
+
+
+def _part_apex_leaves(points: np.ndarray, graph, region: np.ndarray, core: np.ndarray, foot: np.ndarray, top: float,
+                      min_points: int) -> np.ndarray:
+    """Region ids (K,) with a region at the apex parted into the leaves that meet only through the stem's tip.
+
+    Above the tube's end the stem's tip is a ring of points round the axis's
+    extension, all touching it: the contacts of the two or three youngest
+    leaves and of that ring run together into one cluster with no gap of
+    azimuth to split it, and the leaves became one. Without the points that
+    touch the axis (``core`` (K,)), such a region falls apart into its leaves;
+    pieces of at least ``min_points`` leaving the stem APEX_PART_TURN degrees
+    or more apart are leaves of their own (consecutive leaves turn 137.5
+    degrees), the rest of the region goes to the nearest of them.
+    ``points`` (K, 3) are the non-stem points, ``graph`` their neighbour graph,
+    ``foot`` (K, 3) each point's nearest axis point, ``top`` the height (m) of
+    the tube's top; only regions touching the axis above it are looked at.
+    """
+    out = region.copy()
+    next_id = int(region.max()) + 1
+    for r in np.unique(region[core & (points[:, 2] >= top)]):
+        mine = region == r
+        keep = np.flatnonzero(mine & ~core)
+        if len(keep) < 2 * min_points:
+            continue
+        _, comp = connected_components(graph[keep][:, keep], directed=False)
+        sizes = np.bincount(comp)
+        big = np.flatnonzero(sizes >= min_points)
+        if len(big) < 2:
+            continue
+        # where each piece leaves the stem: its points within APEX_PART_BAND of its closest approach to the axis
+        out_dir = points[keep] - foot[keep]
+        gap = np.linalg.norm(out_dir, axis=1)
+        closest = np.full(len(sizes), np.inf)
+        np.minimum.at(closest, comp, gap)
+        base = gap <= closest[comp] + APEX_PART_BAND
+        leaves = np.degrees(np.arctan2(np.bincount(comp[base], weights=out_dir[base, 1], minlength=len(sizes)),
+                                       np.bincount(comp[base], weights=out_dir[base, 0], minlength=len(sizes))))
+        # ... and where the whole piece lies: a seedling's youngest leaf clasps the tip, its pieces leave the stem
+        # on two sides and lie on one
+        lies = np.degrees(np.arctan2(np.bincount(comp, weights=out_dir[:, 1]), np.bincount(comp, weights=out_dir[:, 0])))
+
+        def turn(a: int, b: int) -> float:
+            return min(abs((leaves[a] - leaves[b] + 180.0) % 360.0 - 180.0), abs((lies[a] - lies[b] + 180.0) % 360.0 - 180.0))
+
+        parts: list[list[int]] = []
+        largest = int(sizes[big].max())
+        for c in big[np.argsort(-sizes[big])]:
+            turns = [turn(c, part[0]) for part in parts]
+            if not parts or (min(turns) >= APEX_PART_TURN and sizes[c] <= APEX_PART_SHARE * largest):
+                parts.append([int(c)])
+            else:
+                parts[int(np.argmin(turns))].append(int(c))
+        if len(parts) < 2:
+            continue
+        part_of = np.full(len(sizes), -1)
+        for j, part in enumerate(parts):
+            part_of[part] = j
+        placed = keep[part_of[comp] >= 0]
+        rest_of = np.flatnonzero(mine)
+        _, nearest = cKDTree(points[placed]).query(points[rest_of])
+        side = part_of[comp[np.searchsorted(keep, placed[nearest])]]
+        ids = np.r_[r, np.arange(next_id, next_id + len(parts) - 1)]
+        out[rest_of] = ids[side]
+        next_id += len(parts) - 1
+    return out
 
 
 def _insertions(region: np.ndarray, seeds: np.ndarray, points: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
