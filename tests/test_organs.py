@@ -26,15 +26,27 @@ STAGES = (1, 3, 5, 7)
 SEED = 41
 
 
+def _measured_twin(stage: int, seed: int, n_points: int = 150_000):
+    """(twin, measurement) of a twin measured without hints, its true labels carried as ``true_label`` and
+    ``true_instance`` fields of the measured plant."""
+    twin = make_twin(stage, seed, n_points)
+    fields = {"true_label": twin.cloud.fields["label"], "true_instance": twin.cloud.fields["instance"]}
+    return twin, measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
+
+
+def _true_leaf(p, true_leaf: int) -> np.ndarray:
+    """Mask of the points of the true leaf ``true_leaf`` that were labelled leaf (``p``: the plant's fields)."""
+    return (p["true_label"] == Organ.LEAF) & (p["true_instance"] == true_leaf) & (p["label"] == Organ.LEAF)
+
+
+def _main_leaf(p, true_leaf: int) -> int:
+    """The predicted leaf holding most of the true leaf ``true_leaf``."""
+    return int(np.bincount(p["instance"][_true_leaf(p, true_leaf)]).argmax())
+
+
 @pytest.fixture(scope="module")
 def measured():
-    out = []
-    for stage in STAGES:
-        twin = make_twin(stage, SEED, 150_000)
-        fields = {"true_label": twin.cloud.fields["label"], "true_instance": twin.cloud.fields["instance"]}
-        m = measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
-        out.append((twin, m))
-    return out
+    return [_measured_twin(stage, SEED) for stage in STAGES]
 
 
 def _model_nodes(twin, m) -> np.ndarray:
@@ -123,9 +135,7 @@ def test_soil_joined_to_the_stem_base_is_not_a_leaf():
     # The organ sweep's worst count (stage 4, seed 42): soil the isolation left joined to the stem's foot
     # (true label background, brown) made two "leaves" below 5 cm: 16 leaves of 13. Without colours
     # nothing tells soil from a seedling's low leaf, so there they stay.
-    twin = make_twin(4, 42, 150_000)
-    fields = {"true_label": twin.cloud.fields["label"], "true_instance": twin.cloud.fields["instance"]}
-    m = measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
+    twin, m = _measured_twin(4, 42)
     plant = m.plant
     leaf = plant.fields["label"] == Organ.LEAF
     soil = plant.fields["true_label"] == Organ.BACKGROUND
@@ -141,9 +151,7 @@ def test_the_youngest_leaf_beside_the_apex_is_not_stem():
     # Stage 2, seed 31: the youngest leaf stands up beside the stem's short top, 25 degrees off; the
     # skeleton's path ran on into it and the tube swallowed nine tenths of it: 5 nodes of 6. Measured
     # after: 77 % of it leaf (the rest its petiole's foot along the stem), its node 0.9 cm off.
-    twin = make_twin(2, 31, 150_000)
-    fields = {"true_label": twin.cloud.fields["label"], "true_instance": twin.cloud.fields["instance"]}
-    m = measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
+    twin, m = _measured_twin(2, 31)
     p = m.plant.fields
     assert m.result["node_number"] == twin.truth["node_number"] == 6
     youngest = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == 6)
@@ -158,9 +166,7 @@ def test_a_leaf_parted_by_the_stem_tube_is_one_leaf():
     # Stage 6, seed 21: the petiole of leaf 14 runs close along the stem, the tube claims a stretch of
     # it, and the leaf reached the stem in three places as three regions that touch one another and
     # leave the stem at one azimuth: 19 leaves of 18 before they were joined.
-    twin = make_twin(6, 21, 150_000)
-    fields = {"true_label": twin.cloud.fields["label"], "true_instance": twin.cloud.fields["instance"]}
-    m = measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
+    twin, m = _measured_twin(6, 21)
     p = m.plant.fields
     assert m.result["leaf_number"] == twin.truth["leaf_number"]
     assert m.result["node_number"] == twin.truth["node_number"]
@@ -171,17 +177,14 @@ def test_a_leaf_parted_by_the_stem_tube_is_one_leaf():
 
 def _leaves_holding(p, true_leaf: int, at_least: int = 50) -> int:
     """How many predicted leaves hold at least ``at_least`` points of the true leaf ``true_leaf``."""
-    mine = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == true_leaf) & (p["label"] == Organ.LEAF)
-    return int(np.sum(np.bincount(p["instance"][mine]) >= at_least))
+    return int(np.sum(np.bincount(p["instance"][_true_leaf(p, true_leaf)]) >= at_least))
 
 
 def test_a_stretch_of_petiole_cut_off_by_the_tube_joins_its_leaf():
     # Stage 2, seed 62: the tube claims a stretch of leaf 5's petiole; the 115 points of petiole below it
     # (reaching 1.5 cm from where they touch the stem, held by the rest of the leaf along their length)
     # made a leaf of their own, 60 degrees of azimuth from the rest: 7 leaves of 6 before.
-    twin = make_twin(2, 62, 150_000)
-    fields = {"true_label": twin.cloud.fields["label"], "true_instance": twin.cloud.fields["instance"]}
-    m = measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
+    twin, m = _measured_twin(2, 62)
     assert _leaves_holding(m.plant.fields, 5) == 1
     assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
 
@@ -190,13 +193,8 @@ def test_a_small_whole_leaf_touching_a_larger_one_stays_a_leaf():
     # Stage 4, seed 52: the lowest leaf (650 points) lies against leaf 3 along much of its length; it is
     # small beside it like a cut-off stretch of petiole, but it reaches 11 cm from the stem, not 4: joined,
     # the plant had 12 leaves of 13.
-    twin = make_twin(4, 52, 150_000)
-    fields = {"true_label": twin.cloud.fields["label"], "true_instance": twin.cloud.fields["instance"]}
-    m = measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
-    p = m.plant.fields
-    lowest = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == 1) & (p["label"] == Organ.LEAF)
-    third = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == 3) & (p["label"] == Organ.LEAF)
-    assert np.bincount(p["instance"][lowest]).argmax() != np.bincount(p["instance"][third]).argmax()
+    twin, m = _measured_twin(4, 52)
+    assert _main_leaf(m.plant.fields, 1) != _main_leaf(m.plant.fields, 3)
     assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
 
 
@@ -204,23 +202,17 @@ def test_the_youngest_leaf_joined_to_the_next_through_the_stem_tip_is_a_leaf_apa
     # Stage 4, seed 72: above the tube's end the stem's tip is a ring of points touching the axis; with it the
     # contacts of leaves 12 and 13 (the youngest, 125 points, turned 140 degrees from 12) made one cluster and
     # one leaf: 12 leaves of 13.
-    twin = make_twin(4, 72, 150_000)
-    fields = {"true_label": twin.cloud.fields["label"], "true_instance": twin.cloud.fields["instance"]}
-    m = measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
+    twin, m = _measured_twin(4, 72)
     p = m.plant.fields
-    youngest = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == 13) & (p["label"] == Organ.LEAF)
-    next_one = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == 12) & (p["label"] == Organ.LEAF)
-    assert youngest.sum() >= 0.8 * ((p["true_label"] == Organ.LEAF) & (p["true_instance"] == 13)).sum()
-    assert np.bincount(p["instance"][youngest]).argmax() != np.bincount(p["instance"][next_one]).argmax()
+    assert _true_leaf(p, 13).sum() >= 0.8 * ((p["true_label"] == Organ.LEAF) & (p["true_instance"] == 13)).sum()
+    assert _main_leaf(p, 13) != _main_leaf(p, 12)
     assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
 
 
 def test_fruit_resting_on_a_leaf_does_not_make_it_a_truss():
     # Stage 6, seed 41: the truss above leaf 11 hangs its fruit onto the blade; the split by insertion gave
     # the fruit to the leaf's region, a quarter fruit made it a "truss", and the leaf was lost (18 of 19).
-    twin = make_twin(6, 41, 150_000)
-    fields = {"true_label": twin.cloud.fields["label"], "true_instance": twin.cloud.fields["instance"]}
-    m = measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
+    twin, m = _measured_twin(6, 41)
     p = m.plant.fields
     assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
     under = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == 11)
