@@ -269,23 +269,24 @@ def _branches(q, graph, stem, axis, radius, vox, options):
         _, j = cKDTree(q[rest][~small]).query(q[rest][small])
         reg[small] = reg[~small][j]
     # the youngest leaves at the apex, joined only through the stem's tip above the tube, are leaves apart
+    before = reg
     reg = _part_apex_leaves(q[rest], sub, reg, touch, reach_axis[near_ax], float(axis[-1, 2]),
                             max(options.min_leaf_points, 1))
-    # one leaf touching the tube in two nearby places: regions in contact whose insertions are close, on one
-    # side of the stem (at the apex the youngest leaves' insertions are as close, on opposite sides)
+    # one leaf touching the tube in two nearby places: regions in contact whose insertions are close (but not
+    # the leaves just parted at the apex: their insertions are as close)
     _, reg = np.unique(reg, return_inverse=True)
     nr = int(reg.max()) + 1
+    was = np.zeros(nr, dtype=np.int64)
+    was[reg] = before  # the region each came from
     cnt, ins = _insertions(reg, seeds, q[rest], nr)
-    side = _seed_azimuths(reg[seeds], q[rest][seeds] - reach_axis[near_ax[seeds]], nr)
     a, b = reg[g.row], reg[g.col]
     cross = a < b
     if cross.any():
         links = coo_matrix((np.ones(int(cross.sum())), (a[cross], b[cross])), shape=(nr, nr)).tocsr().tocoo()
         close = 2.0 * float(np.median(radius)) + 2.0 * vox
         r1, r2 = links.row, links.col
-        turn = np.abs((side[r1] - side[r2] + 180.0) % 360.0 - 180.0)
         joined = ((links.data >= 3) & (cnt[r1] > 0) & (cnt[r2] > 0)
-                  & (np.linalg.norm(ins[r1] - ins[r2], axis=1) < close) & ~(turn >= SPLIT_AZIMUTH))
+                  & (np.linalg.norm(ins[r1] - ins[r2], axis=1) < close) & (was[r1] != was[r2]))
         merge = coo_matrix((np.ones(int(joined.sum())), (r1[joined], r2[joined])), shape=(nr, nr))
         reg = connected_components(merge, directed=False)[1][reg]
     _, reg = np.unique(reg, return_inverse=True)
@@ -459,16 +460,6 @@ def _apex_extension(axis: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, n
     k = int(np.ceil(APEX_REACH / step))
     ext = axis[-1] + np.outer(np.arange(1, k + 1) * step, back / norm)
     return np.vstack([axis, ext]), np.r_[radius, np.full(k, radius[-1])]
-
-
-def _seed_azimuths(seed_region: np.ndarray, offsets: np.ndarray, n: int) -> np.ndarray:
-    """Azimuth (n,), degrees, at which each region's seeds leave the stem: the direction of the sum of their
-    offsets' horizontal unit vectors (``offsets`` (S, 3) from the axis, ``seed_region`` (S,)); NaN without seeds.
-    """
-    flat = offsets[:, :2] / (np.linalg.norm(offsets[:, :2], axis=1, keepdims=True) + 1e-12)
-    x = np.bincount(seed_region, weights=flat[:, 0], minlength=n)
-    y = np.bincount(seed_region, weights=flat[:, 1], minlength=n)
-    return np.where(np.bincount(seed_region, minlength=n) > 0, np.degrees(np.arctan2(y, x)), np.nan)
 
 
 def _part_apex_leaves(points: np.ndarray, graph, region: np.ndarray, core: np.ndarray, foot: np.ndarray, top: float,
