@@ -338,12 +338,14 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     are not leafy and are never joined.
 
     The tube can also cut off a short stretch of petiole below it: a piece
-    hugging the stem, whose azimuth there means little (it left the stem
-    40-60 degrees from the rest of its leaf). Such a piece reaches at most
-    PIECE_REACH from its insertion, is at most PIECE_SHARE of the region it
-    touches and is held by it along its length (PIECE_CONTACT edges a point);
-    it joins that region whatever its azimuth. A small whole leaf lying
-    against another reaches farther (the lowest leaves: 10 cm and more).
+    hugging the stem, whose azimuth there means little (on the twins it left
+    the stem 3-62 degrees from the rest of its leaf). Such a piece reaches at
+    most PIECE_REACH from its insertion, is at most PIECE_SHARE of the region
+    it touches and is held by it along its length (PIECE_CONTACT edges a
+    point); it joins that region if it leaves the stem within PIECE_TURN
+    degrees of it (the youngest leaf beside the next one is as small and as
+    held, but on the far side). A small whole leaf lying against another
+    reaches farther (the lowest leaves: 10 cm and more).
     """
     if len(np.unique(region[leafy])) < 2:
         return region
@@ -378,7 +380,7 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
         near = members[np.linalg.norm(members - insertion[r], axis=1) < SAME_LEAF_REACH]
         out = (near if len(near) else members).mean(axis=0) - axis[foot[r]]
         azimuth[r] = np.degrees(np.arctan2(out[1], out[0]))
-    turn = np.abs((azimuth[r1] - azimuth[r2] + 180.0) % 360.0 - 180.0)
+    turn = _turn(azimuth[r1], azimuth[r2])
     rise = np.abs(insertion[r1, 2] - insertion[r2, 2])
     same = (touching & (turn <= SAME_LEAF_AZIMUTH) | held & (turn < PIECE_TURN)) & (rise <= SAME_LEAF_HEIGHT)
     if not same.any():
@@ -502,13 +504,10 @@ def _part_apex_leaves(points: np.ndarray, graph, region: np.ndarray, core: np.nd
         # on two sides and lie on one
         lies = np.degrees(np.arctan2(np.bincount(comp, weights=out_dir[:, 1]), np.bincount(comp, weights=out_dir[:, 0])))
 
-        def turn(a: int, b: int) -> float:
-            return min(abs((leaves[a] - leaves[b] + 180.0) % 360.0 - 180.0), abs((lies[a] - lies[b] + 180.0) % 360.0 - 180.0))
-
         parts: list[list[int]] = []
         largest = int(sizes[big].max())
         for c in big[np.argsort(-sizes[big])]:
-            turns = [turn(c, part[0]) for part in parts]
+            turns = [min(_turn(leaves[c], leaves[part[0]]), _turn(lies[c], lies[part[0]])) for part in parts]
             if not parts or (min(turns) >= APEX_PART_TURN and sizes[c] <= APEX_PART_SHARE * largest):
                 parts.append([int(c)])
             else:
@@ -518,14 +517,19 @@ def _part_apex_leaves(points: np.ndarray, graph, region: np.ndarray, core: np.nd
         part_of = np.full(len(sizes), -1)
         for j, part in enumerate(parts):
             part_of[part] = j
-        placed = keep[part_of[comp] >= 0]
+        placed = np.flatnonzero(part_of[comp] >= 0)  # indices into keep
         rest_of = np.flatnonzero(mine)
-        _, nearest = cKDTree(points[placed]).query(points[rest_of])
-        side = part_of[comp[np.searchsorted(keep, placed[nearest])]]
+        _, nearest = cKDTree(points[keep[placed]]).query(points[rest_of])
+        side = part_of[comp[placed[nearest]]]
         ids = np.r_[r, np.arange(next_id, next_id + len(parts) - 1)]
         out[rest_of] = ids[side]
         next_id += len(parts) - 1
     return out
+
+
+def _turn(a, b):
+    """Unsigned difference of azimuths ``a`` and ``b`` (degrees, arrays or scalars), in [0, 180]."""
+    return np.abs((np.asarray(a) - b + 180.0) % 360.0 - 180.0)
 
 
 def _insertions(region: np.ndarray, seeds: np.ndarray, points: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
