@@ -34,9 +34,14 @@ def _measured_twin(stage: int, seed: int, n_points: int = 150_000):
     return twin, measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
 
 
+def _of_true_leaf(p, true_leaf: int) -> np.ndarray:
+    """Mask of the points of the true leaf ``true_leaf`` (``p``: the plant's fields)."""
+    return (p["true_label"] == Organ.LEAF) & (p["true_instance"] == true_leaf)
+
+
 def _true_leaf(p, true_leaf: int) -> np.ndarray:
-    """Mask of the points of the true leaf ``true_leaf`` that were labelled leaf (``p``: the plant's fields)."""
-    return (p["true_label"] == Organ.LEAF) & (p["true_instance"] == true_leaf) & (p["label"] == Organ.LEAF)
+    """Mask of the points of the true leaf ``true_leaf`` that were labelled leaf."""
+    return _of_true_leaf(p, true_leaf) & (p["label"] == Organ.LEAF)
 
 
 def _main_leaf(p, true_leaf: int) -> int:
@@ -154,8 +159,7 @@ def test_the_youngest_leaf_beside_the_apex_is_not_stem():
     twin, m = _measured_twin(2, 31)
     p = m.plant.fields
     assert m.result["node_number"] == twin.truth["node_number"] == 6
-    youngest = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == 6)
-    assert np.mean(p["label"][youngest] == Organ.LEAF) >= 0.7
+    assert np.mean(p["label"][_of_true_leaf(p, 6)] == Organ.LEAF) >= 0.7
     true_top = np.asarray(twin.truth["twin"]["node_positions"])[-1]
     to_model = np.linalg.inv(m.transform @ twin.pose)
     top = m.stem.nodes[-1] @ to_model[:3, :3].T + to_model[:3, 3]
@@ -170,9 +174,8 @@ def test_a_leaf_parted_by_the_stem_tube_is_one_leaf():
     p = m.plant.fields
     assert m.result["leaf_number"] == twin.truth["leaf_number"]
     assert m.result["node_number"] == twin.truth["node_number"]
-    parted = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == 14)
-    held = np.bincount(p["instance"][parted & (p["label"] == Organ.LEAF)]).max()
-    assert held >= 0.9 * parted.sum()
+    held = np.bincount(p["instance"][_true_leaf(p, 14)]).max()
+    assert held >= 0.9 * _of_true_leaf(p, 14).sum()
 
 
 def _leaves_holding(p, true_leaf: int, at_least: int = 50) -> int:
@@ -204,7 +207,7 @@ def test_the_youngest_leaf_joined_to_the_next_through_the_stem_tip_is_a_leaf_apa
     # one leaf: 12 leaves of 13.
     twin, m = _measured_twin(4, 72)
     p = m.plant.fields
-    assert _true_leaf(p, 13).sum() >= 0.8 * ((p["true_label"] == Organ.LEAF) & (p["true_instance"] == 13)).sum()
+    assert _true_leaf(p, 13).sum() >= 0.8 * _of_true_leaf(p, 13).sum()
     assert _main_leaf(p, 13) != _main_leaf(p, 12)
     assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
 
@@ -215,8 +218,7 @@ def test_fruit_resting_on_a_leaf_does_not_make_it_a_truss():
     twin, m = _measured_twin(6, 41)
     p = m.plant.fields
     assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
-    under = (p["true_label"] == Organ.LEAF) & (p["true_instance"] == 11)
-    assert np.mean(p["label"][under] == Organ.LEAF) >= 0.9
+    assert np.mean(p["label"][_of_true_leaf(p, 11)] == Organ.LEAF) >= 0.9
     assert m.result["fruit_count"] >= 1
 
 
