@@ -212,6 +212,16 @@ def test_the_youngest_leaf_joined_to_the_next_through_the_stem_tip_is_a_leaf_apa
     assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
 
 
+def test_the_youngest_leaf_smaller_than_a_region_is_a_leaf_of_its_own():
+    # Stage 6, seed 72: the youngest leaf (19) unfolds above the stem's tip with 29 analysed points, under the
+    # 30 a region needs; it was merged into leaf 18, the one it touches most: 18 leaves of 19.
+    twin, m = _measured_twin(6, 72)
+    p = m.plant.fields
+    assert _true_leaf(p, 19).sum() >= 0.8 * _of_true_leaf(p, 19).sum()
+    assert _main_leaf(p, 19) != _main_leaf(p, 18)
+    assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
+
+
 def test_fruit_resting_on_a_leaf_does_not_make_it_a_truss():
     # Stage 6, seed 41: the truss above leaf 11 hangs its fruit onto the blade; the split by insertion gave
     # the fruit to the leaf's region, a quarter fruit made it a "truss", and the leaf was lost (18 of 19).

@@ -27,6 +27,10 @@ FRAGMENT_SIZE = 0.01
 SOIL_HEIGHT = 0.04
 #: How far past the top of the tube the youngest leaves' petioles may join the stem, m.
 APEX_REACH = 0.025
+#: A region of at least SPROUT_SHARE of the fewest points of a leaf that rises SPROUT_RISE m or more above the tube's
+#: top is the youngest leaf, however small (on the twins 23-29 analysed points, 2-3 cm long).
+SPROUT_SHARE = 0.5
+SPROUT_RISE = 0.01
 #: Gap in azimuth (degrees) round the stem, or in height (m), that parts two petioles' contacts.
 SPLIT_AZIMUTH = 60.0
 SPLIT_HEIGHT = 0.008
@@ -242,11 +246,15 @@ def _branches(q, graph, stem, axis, radius, vox, options):
         reg[~reach] = reg[reach][j]
     elif not reach.any():
         reg[:] = 0
-    # merge small regions into the region they share most edges with
+    # merge small regions into the region they share most edges with; but the youngest leaf, unfolding above
+    # the stem's tip, may be that small (a fragment of a leaf lower down does not rise above the tip)
     size = np.bincount(reg, minlength=nc)
+    high = np.full(nc, -np.inf)
+    np.maximum.at(high, reg, q[rest, 2])
+    sprout = (size >= options.min_leaf_points * SPROUT_SHARE) & (high >= float(axis[-1, 2]) + SPROUT_RISE)
     g = sub.tocoo()
     for _ in range(3):
-        small = (size > 0) & (size < options.min_leaf_points)
+        small = (size > 0) & (size < options.min_leaf_points) & ~sprout
         if not small.any():
             break
         a, b = reg[g.row], reg[g.col]
@@ -264,7 +272,7 @@ def _branches(q, graph, stem, axis, radius, vox, options):
         reg = mapping[reg]
         size = np.bincount(reg, minlength=nc)
     # pieces still small (isolated points): the region of the nearest point in a big one
-    small = size[reg] < max(options.min_leaf_points, 1)
+    small = (size[reg] < max(options.min_leaf_points, 1)) & ~sprout[reg]
     if small.any() and (~small).any():
         _, j = cKDTree(q[rest][~small]).query(q[rest][small])
         reg[small] = reg[~small][j]
