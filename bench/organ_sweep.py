@@ -81,6 +81,7 @@ def score_twin(twin, m, seconds: float = float("nan")) -> dict:
         "stage": twin.truth["twin"]["stage"], "seed": twin.truth["twin"]["seed"], "seconds": seconds,
         "node_number": (truth["node_number"], res.get("node_number")),
         "leaf_number": (truth["leaf_number"], res.get("leaf_number")),
+        "fruit_count": (truth["fruit_count"], res.get("fruit_count")),
         "stem_length": (truth["stem_length"], res.get("stem_length")),
         "internode_length_mean": (truth["internode_length_mean"], res.get("internode_length_mean")),
         "nodes": match.scores.as_dict(), "edges": edges.as_dict(),
@@ -118,6 +119,8 @@ def summary(rows: list[dict]) -> dict:
     return {
         "twins": len(rows),
         "node_number_exact": exact("node_number"), "leaf_number_exact": exact("leaf_number"),
+        "fruit_count_exact": exact("fruit_count"),
+        "fruit_count_mae": float(np.mean([abs(t - (p or 0)) for t, p in (r["fruit_count"] for r in rows)])),
         "node_p_r_f1": (nodes.precision, nodes.recall, nodes.f1),
         "edge_p_r_f1": (edges.precision, edges.recall, edges.f1),
         "internode_mape": inter.mape, "internodes_matched": inter.n_matched, "internodes_unmatched": inter.n_unmatched,

@@ -232,6 +232,18 @@ def test_fruit_resting_on_a_leaf_does_not_make_it_a_truss():
     assert m.result["fruit_count"] >= 1
 
 
+def test_a_truss_whose_fruits_are_seen_from_one_side_is_not_a_leaf():
+    # Stage 6, seed 71: two unripe fruits of a truss are seen from one side only; each is a cap of a sphere
+    # fitted within 4 % of its radius, but was taken for a curled leaf, and the truss counted as leaf 10.
+    twin, m = _measured_twin(6, 71)
+    p = m.plant.fields
+    leaf = p["label"] == Organ.LEAF
+    on_truss = np.isin(p["true_label"], [Organ.FRUIT, Organ.PEDUNCLE])
+    for leaf_id in np.unique(p["instance"][leaf]):
+        assert on_truss[leaf & (p["instance"] == leaf_id)].mean() < 0.5
+    assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
+
+
 def test_small_fruits_make_a_truss_not_a_leaf():
     # Stage 5, seed 21 carries a truss of six 2 cm fruits; their sphere fits were bent by the
     # pedicels and the truss was counted as a leaf (the twin used to find the cause).

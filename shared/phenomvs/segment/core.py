@@ -59,6 +59,8 @@ PIECE_TURN = 90.0
 APEX_PART_TURN = 125.0
 APEX_PART_BAND = 0.01
 APEX_PART_SHARE = 0.5
+#: A cap of a sphere fitted this closely (RMS residual / radius) is the seen side of a fruit, not a curled leaf.
+FRUIT_CAP_RMS = 0.05
 #: A point whose STALK_NEIGHBOURS nearest neighbours spread along one line more than this (linearity) is on a stalk.
 STALK_LINEARITY = 0.8
 STALK_NEIGHBOURS = 12
@@ -648,11 +650,13 @@ def _fruits(q, qc, stem, tree, vox, options) -> np.ndarray:
         if not (0.5 * dmin <= r <= 0.5 * dmax) or rms > options.fruit_rms * r:
             continue
         # A fruit is seen from all round: its points' directions from the centre cancel out;
-        # a curled leaf is a cap (mean direction long). Red colour relaxes the test.
+        # a curled leaf is a cap (mean direction long). Red colour relaxes the test, and so does a close fit:
+        # a fruit in a truss, seen from one side, is a cap too, but of a sphere (on the twins within 3-4 % of
+        # its radius), and no leaf curls that round.
         u = (q[mem] - centre) / max(r, 1e-9)
         spread = float(np.linalg.norm(u.mean(axis=0)))
         red = float(np.median(col["redness"][mem])) > 0.55
-        if spread > (0.6 if red else 0.35):
+        if spread > (0.6 if red or rms < FRUIT_CAP_RMS * r else 0.35):
             continue
         found.append((centre, r))
     if not found:
