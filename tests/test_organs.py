@@ -222,6 +222,15 @@ def test_the_youngest_leaf_smaller_than_a_region_is_a_leaf_of_its_own():
     assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
 
 
+def test_the_youngest_leaf_too_small_to_part_at_the_apex_is_parted_all_the_same():
+    # Stage 6, seed 22: the contacts of leaves 17 and 18 (the youngest, 32 analysed points) run together at the
+    # apex; without the points touching the axis leaf 18 is a piece under the 30 that the parting asked of a leaf.
+    twin, m = _measured_twin(6, 22)
+    p = m.plant.fields
+    assert _main_leaf(p, 18) != _main_leaf(p, 17)
+    assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
+
+
 def test_fruit_resting_on_a_leaf_does_not_make_it_a_truss():
     # Stage 6, seed 41: the truss above leaf 11 hangs its fruit onto the blade; the split by insertion gave
     # the fruit to the leaf's region, a quarter fruit made it a "truss", and the leaf was lost (18 of 19).

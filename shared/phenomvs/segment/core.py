@@ -483,7 +483,9 @@ def _part_apex_leaves(points: np.ndarray, graph, region: np.ndarray, core: np.nd
     leaves and of that ring run together into one cluster with no gap of
     azimuth to split it, and the leaves became one. Without the points that
     touch the axis (``core`` (K,)), such a region falls apart into its leaves;
-    pieces of at least ``min_points`` leaving the stem APEX_PART_TURN degrees
+    pieces of at least ``min_points`` (or of SPROUT_SHARE of them, rising
+    SPROUT_RISE above the tube's top: the youngest leaf, as in
+    :func:`_branches`) leaving the stem APEX_PART_TURN degrees
     or more apart are leaves of their own (consecutive leaves turn 137.5
     degrees), the rest of the region goes to the nearest of them.
     ``points`` (K, 3) are the non-stem points, ``graph`` their neighbour graph,
@@ -499,7 +501,9 @@ def _part_apex_leaves(points: np.ndarray, graph, region: np.ndarray, core: np.nd
             continue
         _, comp = connected_components(graph[keep][:, keep], directed=False)
         sizes = np.bincount(comp)
-        big = np.flatnonzero(sizes >= min_points)
+        high = np.full(len(sizes), -np.inf)
+        np.maximum.at(high, comp, points[keep, 2])
+        big = np.flatnonzero((sizes >= min_points) | (sizes >= SPROUT_SHARE * min_points) & (high >= top + SPROUT_RISE))
         if len(big) < 2:
             continue
         # where each piece leaves the stem: its points within APEX_PART_BAND of its closest approach to the axis
