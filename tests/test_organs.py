@@ -166,6 +166,17 @@ def test_the_youngest_leaf_beside_the_apex_is_not_stem():
     assert np.linalg.norm(top - true_top) < 0.02
 
 
+@pytest.mark.parametrize("stage, seed, youngest", [(3, 51, 9), (1, 61, 3)])
+def test_the_youngest_leaf_standing_on_from_the_stem_tip_is_not_stem(stage, seed, youngest):
+    # The youngest leaf stands straight on from the stem's tip: the stem's path ran on into it without a bend and
+    # the tube took in 80 % of it (3/51: 141 of its 178 analysed points), its folded blade not flat enough to end
+    # the tube; what was left above made one leaf too few (3/51) or two pieces, one leaf too many (1/61).
+    twin, m = _measured_twin(stage, seed)
+    p = m.plant.fields
+    assert _true_leaf(p, youngest).sum() >= 0.7 * _of_true_leaf(p, youngest).sum()
+    assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
+
+
 def test_a_leaf_parted_by_the_stem_tube_is_one_leaf():
     # Stage 6, seed 21: the petiole of leaf 14 runs close along the stem, the tube claims a stretch of
     # it, and the leaf reached the stem in three places as three regions that touch one another and

@@ -150,6 +150,14 @@ def running_median(values: np.ndarray, window: int) -> np.ndarray:
 #: A stem slice's radius may exceed the median radius of the SWELL_REACH metres of stem below it this many times.
 SWELL_FACTOR = 1.3
 SWELL_REACH = 0.02
+#: A young leaf the tube has run on into: LEAF_SLICES or more slices up to the top, each over LEAF_SWELL x the
+#: stem's radius below, most of them flatter than LEAF_FLATNESS (:func:`_leaf_at_top`).
+LEAF_SWELL = 1.2
+LEAF_FLATNESS = 3.0
+LEAF_SLICES = 4
+#: ... and at most LEAF_REACH m of them (on the twins 1.6-2.4 cm): a stretch of a sparse, one-sided stem can be as
+#: wide and flat, and far longer.
+LEAF_REACH = 0.03
 
 
 def no_upward_swelling(radius: np.ndarray, window: int, start: int = 1, factor: float = SWELL_FACTOR) -> np.ndarray:
@@ -225,13 +233,36 @@ def fit_stem(points: np.ndarray, path: np.ndarray, spacing: float, noise: float,
         new[good] = cen[good] / c[good, None]
         axis = smooth_polyline(new, 5)
         del n_in
-    keep = _tube_extent(points, axis, member)
-    if keep < len(axis):
-        axis, radius = axis[:keep], radius[:keep]
-        tree = cKDTree(axis)
-        dist, near = tree.query(points)
-        member = member & (near < keep - 1)
-    return axis, radius, member
+    axis, radius, member = _cut_tube(points, axis, radius, member, _tube_extent(points, axis, member))
+    window = max(3, int(round(SWELL_REACH / step)))
+    return _cut_tube(points, axis, radius, member, _leaf_at_top(points, axis, radius, member, window))
+
+
+def _cut_tube(points: np.ndarray, axis: np.ndarray, radius: np.ndarray, member: np.ndarray,
+              keep: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The tube's first ``keep`` slices: axis, radius and members (the points nearest a slice below the last)."""
+    if keep >= len(axis):
+        return axis, radius, member
+    axis, radius = axis[:keep], radius[:keep]
+    _, near = cKDTree(axis).query(points)
+    return axis, radius, member & (near < keep - 1)
+
+
+def _cross_sections(points: np.ndarray, axis: np.ndarray, member: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per slice of the axis (Q,): how flat the cross-section of its claimed points is (largest over second
+    eigenvalue of their spread across the axis; about 1 for a ring) and how many points it claims."""
+    n = len(axis)
+    tree = cKDTree(axis)
+    _, near = tree.query(points[member])
+    tangent = np.gradient(axis, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True) + 1e-12
+    off = points[member] - axis[near]
+    off -= np.einsum("ij,ij->i", off, tangent[near])[:, None] * tangent[near]
+    cov = np.zeros((n, 3, 3))
+    np.add.at(cov, near, off[:, :, None] * off[:, None, :])
+    cnt = np.bincount(near, minlength=n)
+    ev = np.linalg.eigvalsh(cov / np.maximum(cnt, 1)[:, None, None])
+    return ev[:, 2] / np.maximum(ev[:, 1], 1e-12), cnt
 
 
 def _tube_extent(points: np.ndarray, axis: np.ndarray, member: np.ndarray) -> int:
@@ -244,20 +275,42 @@ def _tube_extent(points: np.ndarray, axis: np.ndarray, member: np.ndarray) -> in
     n = len(axis)
     if n < 6 or not member.any():
         return n
-    tree = cKDTree(axis)
-    _, near = tree.query(points[member])
-    tangent = np.gradient(axis, axis=0)
-    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True) + 1e-12
-    off = points[member] - axis[near]
-    off -= np.einsum("ij,ij->i", off, tangent[near])[:, None] * tangent[near]
-    cov = np.zeros((n, 3, 3))
-    np.add.at(cov, near, off[:, :, None] * off[:, None, :])
-    cnt = np.bincount(near, minlength=n)
-    ev = np.linalg.eigvalsh(cov / np.maximum(cnt, 1)[:, None, None])
-    ratio = ev[:, 2] / np.maximum(ev[:, 1], 1e-12)
+    ratio, cnt = _cross_sections(points, axis, member)
     bad = (ratio > 6.0) | (cnt < 3)
     # Going up from the middle, the first run of 3 bad slices ends the stem.
     run = np.convolve(bad.astype(int), np.ones(3, dtype=int), mode="full")[2:]
     start = n // 2
     hits = np.flatnonzero(run[start:] >= 3)
     return n if not len(hits) else start + int(hits[0])
+
+
+def _leaf_at_top(points: np.ndarray, axis: np.ndarray, radius: np.ndarray, member: np.ndarray, window: int) -> int:
+    """How many slices of the axis, from the base, lie below a young leaf that the tube has run on into.
+
+    The youngest leaf may stand straight on from the stem's tip: the path runs
+    on into it without a bend (:func:`straighten_apex`), and its folded blade
+    is not flat enough for :func:`_tube_extent`. But from where it starts up
+    to the top, every slice is wider than the stem below (over LEAF_SWELL x
+    the median radius of the 2 ``window`` slices below), and the slices are
+    flat: most of them, and their median, over LEAF_FLATNESS. A stem's tip
+    swells in its last slice or two, where the youngest leaves leave it; it
+    takes LEAF_SLICES such slices running to the top to end the stem, within
+    LEAF_REACH of the top.
+    """
+    n = len(axis)
+    if n < 6 or not member.any():
+        return n
+    ratio, cnt = _cross_sections(points, axis, member)
+    filled = np.flatnonzero(cnt >= 3)
+    if not len(filled):
+        return n
+    last = int(filled[-1]) + 1
+    step = float(np.median(np.linalg.norm(np.diff(axis, axis=0), axis=1)))
+    lowest = last - int(LEAF_REACH / max(step, 1e-6))
+    for j in range(max(n // 2, window, lowest), last - LEAF_SLICES + 1):
+        base = float(np.median(radius[max(0, j - 2 * window) : j]))
+        flat = ratio[j:last] > LEAF_FLATNESS
+        swollen = (radius[j:last] > LEAF_SWELL * base).all()
+        if swollen and flat.mean() >= 0.75 and np.median(ratio[j:last]) > LEAF_FLATNESS:
+            return j
+    return n
