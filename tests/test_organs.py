@@ -212,33 +212,22 @@ def test_a_small_whole_leaf_touching_a_larger_one_stays_a_leaf():
     assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
 
 
-def test_the_youngest_leaf_joined_to_the_next_through_the_stem_tip_is_a_leaf_apart():
-    # Stage 4, seed 72: above the tube's end the stem's tip is a ring of points touching the axis; with it the
-    # contacts of leaves 12 and 13 (the youngest, 125 points, turned 140 degrees from 12) made one cluster and
-    # one leaf: 12 leaves of 13.
-    twin, m = _measured_twin(4, 72)
+@pytest.mark.parametrize("stage, seed, youngest", [
+    # above the tube's end the stem's tip is a ring of points touching the axis; with it the contacts of leaves 12
+    # and 13 (the youngest, 125 points, turned 140 degrees from 12) made one cluster and one leaf: 12 of 13
+    (4, 72, 13),
+    # the youngest leaf unfolds above the stem's tip with 29 analysed points, under the 30 a region needs; it was
+    # merged into leaf 18, the one it touches most: 18 leaves of 19
+    (6, 72, 19),
+    # the contacts of leaves 17 and 18 (the youngest, 32 analysed points) run together at the apex; without the
+    # points touching the axis leaf 18 was a piece under the 30 that the apex parting asked of a leaf
+    (6, 22, 18),
+])
+def test_the_youngest_leaf_is_a_leaf_apart_from_the_next(stage, seed, youngest):
+    twin, m = _measured_twin(stage, seed)
     p = m.plant.fields
-    assert _true_leaf(p, 13).sum() >= 0.8 * _of_true_leaf(p, 13).sum()
-    assert _main_leaf(p, 13) != _main_leaf(p, 12)
-    assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
-
-
-def test_the_youngest_leaf_smaller_than_a_region_is_a_leaf_of_its_own():
-    # Stage 6, seed 72: the youngest leaf (19) unfolds above the stem's tip with 29 analysed points, under the
-    # 30 a region needs; it was merged into leaf 18, the one it touches most: 18 leaves of 19.
-    twin, m = _measured_twin(6, 72)
-    p = m.plant.fields
-    assert _true_leaf(p, 19).sum() >= 0.8 * _of_true_leaf(p, 19).sum()
-    assert _main_leaf(p, 19) != _main_leaf(p, 18)
-    assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
-
-
-def test_the_youngest_leaf_too_small_to_part_at_the_apex_is_parted_all_the_same():
-    # Stage 6, seed 22: the contacts of leaves 17 and 18 (the youngest, 32 analysed points) run together at the
-    # apex; without the points touching the axis leaf 18 is a piece under the 30 that the parting asked of a leaf.
-    twin, m = _measured_twin(6, 22)
-    p = m.plant.fields
-    assert _main_leaf(p, 18) != _main_leaf(p, 17)
+    assert _true_leaf(p, youngest).sum() >= 0.8 * _of_true_leaf(p, youngest).sum()
+    assert _main_leaf(p, youngest) != _main_leaf(p, youngest - 1)
     assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
 
 
