@@ -503,7 +503,8 @@ def _part_apex_leaves(points: np.ndarray, graph, region: np.ndarray, core: np.nd
         sizes = np.bincount(comp)
         high = np.full(len(sizes), -np.inf)
         np.maximum.at(high, comp, points[keep, 2])
-        big = np.flatnonzero((sizes >= min_points) | (sizes >= SPROUT_SHARE * min_points) & (high >= top + SPROUT_RISE))
+        sprout = (sizes >= SPROUT_SHARE * min_points) & (high >= top + SPROUT_RISE)  # the youngest leaf, however small
+        big = np.flatnonzero((sizes >= min_points) | sprout)
         if len(big) < 2:
             continue
         # where each piece leaves the stem: its points within APEX_PART_BAND of its closest approach to the axis

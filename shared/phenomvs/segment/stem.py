@@ -291,7 +291,7 @@ def _leaf_at_top(points: np.ndarray, axis: np.ndarray, radius: np.ndarray, membe
     on into it without a bend (:func:`straighten_apex`), and its folded blade
     is not flat enough for :func:`_tube_extent`. But from where it starts up
     to the top, every slice is wider than the stem below (over LEAF_SWELL x
-    the median radius of the 2 ``window`` slices below), and the slices are
+    the median radius of the 2 x ``window`` slices below), and the slices are
     flat: most of them, and their median, over LEAF_FLATNESS. A stem's tip
     swells in its last slice or two, where the youngest leaves leave it; it
     takes LEAF_SLICES such slices running to the top to end the stem, within
