@@ -250,10 +250,9 @@ def _branches(q, graph, stem, axis, radius, vox, options):
         reg[:] = 0
     # merge small regions into the region they share most edges with; but the youngest leaf, unfolding above
     # the stem's tip, may be that small (a fragment of a leaf lower down does not rise above the tip)
+    top = float(axis[-1, 2])
     size = np.bincount(reg, minlength=nc)
-    high = np.full(nc, -np.inf)
-    np.maximum.at(high, reg, q[rest, 2])
-    sprout = (size >= options.min_leaf_points * SPROUT_SHARE) & (high >= float(axis[-1, 2]) + SPROUT_RISE)
+    sprout = _youngest_leaves(reg, q[rest, 2], size, top, options.min_leaf_points)
     g = sub.tocoo()
     for _ in range(3):
         small = (size > 0) & (size < options.min_leaf_points) & ~sprout
@@ -280,8 +279,7 @@ def _branches(q, graph, stem, axis, radius, vox, options):
         reg[small] = reg[~small][j]
     # the youngest leaves at the apex, joined only through the stem's tip above the tube, are leaves apart
     before = reg
-    reg = _part_apex_leaves(q[rest], sub, reg, touch, reach_axis[near_ax], float(axis[-1, 2]),
-                            max(options.min_leaf_points, 1))
+    reg = _part_apex_leaves(q[rest], sub, reg, touch, reach_axis[near_ax], top, max(options.min_leaf_points, 1))
     # one leaf touching the tube in two nearby places: regions in contact whose insertions are close (but not
     # the leaves just parted at the apex: their insertions are as close)
     _, reg = np.unique(reg, return_inverse=True)
@@ -501,10 +499,7 @@ def _part_apex_leaves(points: np.ndarray, graph, region: np.ndarray, core: np.nd
             continue
         _, comp = connected_components(graph[keep][:, keep], directed=False)
         sizes = np.bincount(comp)
-        high = np.full(len(sizes), -np.inf)
-        np.maximum.at(high, comp, points[keep, 2])
-        sprout = (sizes >= SPROUT_SHARE * min_points) & (high >= top + SPROUT_RISE)  # the youngest leaf, however small
-        big = np.flatnonzero((sizes >= min_points) | sprout)
+        big = np.flatnonzero((sizes >= min_points) | _youngest_leaves(comp, points[keep, 2], sizes, top, min_points))
         if len(big) < 2:
             continue
         # where each piece leaves the stem: its points within APEX_PART_BAND of its closest approach to the axis
@@ -540,6 +535,18 @@ def _part_apex_leaves(points: np.ndarray, graph, region: np.ndarray, core: np.nd
         out[rest_of] = ids[side]
         next_id += len(parts) - 1
     return out
+
+
+def _youngest_leaves(group: np.ndarray, height: np.ndarray, size: np.ndarray, top: float, min_points: int) -> np.ndarray:
+    """Whether each group (G,) of points is the youngest leaf, however small: it holds at least SPROUT_SHARE of
+    ``min_points`` (``size`` (G,) points) and rises SPROUT_RISE m or more above the tube's ``top``.
+
+    ``group`` (K,) is each point's group, ``height`` (K,) its z, m. A fragment
+    of a leaf lower down does not rise above the stem's tip.
+    """
+    high = np.full(len(size), -np.inf)
+    np.maximum.at(high, group, height)
+    return (size >= SPROUT_SHARE * min_points) & (high >= top + SPROUT_RISE)
 
 
 def _turn(a, b):
