@@ -212,6 +212,16 @@ def test_a_small_whole_leaf_touching_a_larger_one_stays_a_leaf():
     assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
 
 
+@pytest.mark.parametrize("seed, true_leaf", [(81, 2), (82, 1), (71, 2)])
+def test_a_seedling_leaf_clasping_the_stem_is_one_leaf(seed, true_leaf):
+    # A seedling's petiole clasps the short stem and the tube parts it round the stem: two pieces inserting at one
+    # height (0.3-1.2 cm apart), touching along much of the smaller one (0.37-0.54 neighbour edges a point), but
+    # leaving the stem 28-41 degrees apart, more than the 25 that joined pieces of one leaf: 4 leaves of 3.
+    twin, m = _measured_twin(1, seed)
+    assert _leaves_holding(m.plant.fields, true_leaf) == 1
+    assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
+
+
 @pytest.mark.parametrize("stage, seed, youngest", [
     # above the tube's end the stem's tip is a ring of points touching the axis; with it the contacts of leaves 12
     # and 13 (the youngest, 125 points, turned 140 degrees from 12) made one cluster and one leaf: 12 of 13

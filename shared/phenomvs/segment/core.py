@@ -42,6 +42,12 @@ SAME_LEAF_CONTACT = 25
 SAME_LEAF_AZIMUTH = 25.0
 SAME_LEAF_REACH = 0.03
 SAME_LEAF_HEIGHT = 0.10
+#: ... or touching by at least CLASP_CONTACT neighbour edges per point of the smaller, leaving the stem within
+#: CLASP_AZIMUTH degrees at most CLASP_HEIGHT m apart: one petiole clasping the stem, parted round it by the tube
+#: (a seedling's: 28-41 degrees apart on the twins; leaves one to four nodes apart turn 52 degrees or more).
+CLASP_CONTACT = 0.3
+CLASP_AZIMUTH = 45.0
+CLASP_HEIGHT = 0.015
 #: A piece that reaches at most PIECE_REACH m from its insertion, at most PIECE_SHARE of the size of a leafy region
 #: that touches it by at least PIECE_CONTACT neighbour edges per point of the piece, inserted at most
 #: SAME_LEAF_HEIGHT apart: a stretch of that leaf's petiole.
@@ -354,6 +360,14 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     degrees of it (the youngest leaf beside the next one is as small and as
     held, but on the far side). A small whole leaf lying against another
     reaches farther (the lowest leaves: 10 cm and more).
+
+    A seedling's petiole clasps its short stem, and the tube parts it round
+    the stem into two pieces that insert at one height and hold each other
+    along much of the smaller one (CLASP_CONTACT edges a point); their
+    azimuths, taken next to the stem, differ by up to 41 degrees on the
+    twins. Pieces like these within CLASP_AZIMUTH degrees and CLASP_HEIGHT of
+    height are one leaf: two leaves that close in height are at most a few
+    nodes apart and turn 52 degrees or more.
     """
     if len(np.unique(region[leafy])) < 2:
         return region
@@ -377,10 +391,13 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     held = ((reach[stub] <= PIECE_REACH) & (size[stub] <= PIECE_SHARE * size[whole])
             & (contact >= PIECE_CONTACT * size[stub]))
     touching = contact >= SAME_LEAF_CONTACT
+    # the pieces of a petiole clasping the stem, parted round it by the tube
+    clasped = touching & (contact >= CLASP_CONTACT * size[stub])
     cand = touching | held
     if not cand.any():
         return region
-    r1, r2, touching, held = links.row[cand], links.col[cand], touching[cand], held[cand]
+    r1, r2, touching, held, clasped = (links.row[cand], links.col[cand], touching[cand], held[cand],
+                                        clasped[cand])
     _, foot = cKDTree(axis).query(insertion)
     azimuth = np.full(n, np.nan)
     for r in np.unique(np.r_[r1, r2]):
@@ -390,7 +407,8 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
         azimuth[r] = np.degrees(np.arctan2(out[1], out[0]))
     turn = _turn(azimuth[r1], azimuth[r2])
     rise = np.abs(insertion[r1, 2] - insertion[r2, 2])
-    same = (touching & (turn <= SAME_LEAF_AZIMUTH) | held & (turn < PIECE_TURN)) & (rise <= SAME_LEAF_HEIGHT)
+    same = ((touching & (turn <= SAME_LEAF_AZIMUTH) | held & (turn < PIECE_TURN)) & (rise <= SAME_LEAF_HEIGHT)
+            | clasped & (turn <= CLASP_AZIMUTH) & (rise <= CLASP_HEIGHT))
     if not same.any():
         return region
     merge = coo_matrix((np.ones(int(same.sum())), (r1[same], r2[same])), shape=(n, n))
