@@ -212,6 +212,23 @@ def test_a_small_whole_leaf_touching_a_larger_one_stays_a_leaf():
     assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
 
 
+def test_a_pot_rim_touched_by_the_lowest_leaf_is_neither_stem_foot_nor_leaf():
+    # Stage 4, seed 42: the lowest leaf droops onto the pot's rim, which came into the isolated plant with it; the
+    # skeleton grew from the rim's lowest point, and the stem's path ran round the rim and up the leaf to meet the
+    # stem 7 cm up. The stem's foot below was a leaf (439 stem points labelled leaf), the lowest leaf was stem:
+    # 14 nodes of 13, stem length 6 % long. With the stem's foot found, the grey rim (7,000 points, 1-2 cm up) went
+    # to the two lowest leaves and made them 46 cm long: it is soil, not leaf.
+    twin, m = _measured_twin(4, 42)
+    p = m.plant.fields
+    true_stem = p["true_label"] == Organ.STEM
+    foot = true_stem & (m.plant.points[:, 2] < np.percentile(m.plant.points[true_stem, 2], 10))
+    assert np.mean(p["label"][foot] == Organ.STEM) >= 0.9
+    rim = p["true_label"] == Organ.BACKGROUND
+    assert rim.sum() > 5000 and np.mean(p["label"][rim] == Organ.BACKGROUND) >= 0.9
+    assert m.result["node_number"] == twin.truth["node_number"]
+    assert m.result["stem_length"] == pytest.approx(twin.truth["stem_length"], rel=0.02)
+
+
 @pytest.mark.parametrize("seed, true_leaf", [(81, 2), (82, 1), (71, 2)])
 def test_a_seedling_leaf_clasping_the_stem_is_one_leaf(seed, true_leaf):
     # A seedling's petiole clasps the short stem and the tube parts it round the stem: two pieces inserting at one

@@ -132,6 +132,30 @@ def test_a_straight_or_gently_curved_path_is_left_as_it_is():
         assert out is path
 
 
+def test_the_stem_walk_starts_at_the_stem_foot_not_on_a_pot_rim():
+    from phenomvs.segment.stem import walk_from_stem_foot
+    from phenomvs.skeleton import Skeleton
+
+    # A skeleton of a pot's rim (a ring 13 cm out, 1.4 cm up, its lowest node 5 mm up), a leaf drooping from the
+    # stem at 7 cm onto the far side of the rim, and the stem from its foot 6 mm up to 50 cm.
+    angles = np.linspace(0.0, 2.0 * np.pi, 40, endpoint=False)
+    rim = np.column_stack([0.13 * np.cos(angles), 0.13 * np.sin(angles), 0.014 - 0.009 * (angles == 0)])
+    leaf = np.linspace([-0.13, 0.0, 0.02], [0.0, 0.0, 0.07], 20, endpoint=False)
+    stem = np.column_stack([np.zeros(50), np.zeros(50), np.linspace(0.006, 0.5, 50)])
+    n_rim, n_leaf = len(rim), len(leaf)
+    ring = [(i, (i + 1) % n_rim) for i in range(n_rim)]
+    drooping = [(n_rim // 2, n_rim)] + [(n_rim + i, n_rim + i + 1) for i in range(n_leaf - 1)]
+    at_7cm = n_rim + n_leaf + int(np.argmin(np.abs(stem[:, 2] - 0.07)))
+    up = [(n_rim + n_leaf + i, n_rim + n_leaf + i + 1) for i in range(len(stem) - 1)]
+    sk = Skeleton(nodes=np.vstack([rim, leaf, stem]), edges=np.array(ring + drooping + [(n_rim + n_leaf - 1, at_7cm)] + up))
+    walk = walk_from_stem_foot(sk, root=0)  # the skeleton grew from the rim's lowest node
+    np.testing.assert_allclose(sk.nodes[walk[0]], stem[0])
+    np.testing.assert_allclose(sk.nodes[walk[-1]], stem[-1])
+    assert not np.isin(walk, np.arange(n_rim + n_leaf)).any()
+    # A walk that rises from its root at once is left as it is.
+    np.testing.assert_array_equal(walk_from_stem_foot(sk, root=n_rim + n_leaf), walk)
+
+
 def test_pca_features_at_some_points_are_theirs_among_all():
     from phenomvs.segment.features import pca_features
 

@@ -189,7 +189,7 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
     leafy = (region >= 0) & ~truss[np.maximum(region, 0)] & ~is_fruit
     floating = _floaters(q, region, np.unique(region[leafy]), options)
     soil = _soil(q, qc, region, np.unique(region[leafy]))
-    noise = leafy & np.isin(region, np.r_[floating, soil])
+    noise = leafy & (np.isin(region, np.r_[floating, soil]) | _soil_pieces(q, qc, leafy, graph, options.min_leaf_points))
     label[noise] = int(Organ.BACKGROUND)
     leafy &= ~noise
     region = _join_split_leaves(q, region, leafy, graph, insert_pt, axis)
@@ -645,6 +645,27 @@ def _soil(q: np.ndarray, qc: np.ndarray | None, region: np.ndarray, candidates: 
         if np.percentile(q[members, 2], 90) < SOIL_HEIGHT and np.median(excess_green(qc[members])) < 0.0:
             out.append(int(r))
     return np.asarray(out, dtype=np.int64)
+
+
+def _soil_pieces(q: np.ndarray, qc: np.ndarray | None, leafy: np.ndarray, graph, min_points: int) -> np.ndarray:
+    """Mask (M,) of the ``leafy`` points that are pieces of soil or pot inside a leaf's region: joined pieces of
+    at least ``min_points`` points below SOIL_HEIGHT whose excess green is below 0.
+
+    A low leaf resting on the pot's rim or on a soil crust brings it into the
+    isolated plant, and the split by insertion gives it to that leaf (on the
+    twins a grey rim 13 cm out from the stem went to the two lowest leaves
+    and made them 46 cm long). A leaf is green however low it hangs; without colours
+    nothing is soil.
+    """
+    out = np.zeros(len(q), dtype=bool)
+    if qc is None:
+        return out
+    low = np.flatnonzero(leafy & (q[:, 2] < SOIL_HEIGHT) & (excess_green(qc) < 0.0))
+    if len(low) < min_points:
+        return out
+    _, piece = connected_components(graph[low][:, low], directed=False)
+    out[low] = (np.bincount(piece) >= min_points)[piece]
+    return out
 
 
 def _fruits(q, qc, stem, tree, vox, options) -> np.ndarray:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse.csgraph import breadth_first_order
+from scipy.sparse.csgraph import breadth_first_order, connected_components
 from scipy.spatial import cKDTree
 
 from phenomvs.skeleton import Skeleton, skeletonize
@@ -17,6 +17,10 @@ APEX_SEARCH = 0.06
 APEX_MIN_LEAF = 0.01
 #: How far the stem is carried straight on past the bend (m); the tube fit trims it where the stem ends.
 APEX_STUB = 0.025
+#: The ground, for the stem's foot: the skeleton's nodes this close to its lowest, m.
+BASE_BAND = 0.02
+#: A stem's walk leaves the ground within this much of its length, m.
+BASE_RUN = 0.05
 
 
 def stem_path(points: np.ndarray) -> tuple[np.ndarray, float]:
@@ -26,11 +30,50 @@ def stem_path(points: np.ndarray) -> tuple[np.ndarray, float]:
     From the root the walk follows, at every junction, the branch that carries
     the most skeleton length above it: the main stem bears every higher leaf,
     so its subtree outweighs any leaf's (the longest path would end in a leaf).
-    Its top is then straightened (:func:`straighten_apex`).
+    The walk starts from the stem's foot (:func:`walk_from_stem_foot`); its
+    top is then straightened (:func:`straighten_apex`).
     """
     sk = skeletonize(points, method="levelset")
     root = sk.root if sk.root is not None else sk.lowest_node()
-    return straighten_apex(sk.nodes[_heaviest_walk(sk, root)])
+    return straighten_apex(sk.nodes[walk_from_stem_foot(sk, root)])
+
+
+def walk_from_stem_foot(sk: Skeleton, root: int) -> np.ndarray:
+    """Node indices (P,) of the stem's walk (:func:`_heaviest_walk`) on ``sk``, from ``root`` or, where the walk
+    from there creeps along the ground, from the foot of the stem.
+
+    The skeleton grows from the plant's lowest point, which is not always the
+    stem's foot: a pot's rim or a soil crust that a drooping leaf touches
+    comes into the isolated plant with it, and the walk from there runs round
+    the rim and up the leaf before it meets the stem (on the twins: 40 cm
+    round a rim 1.4 cm up). A stem rises from its foot: its walk leaves the
+    ground (BASE_BAND above the lowest node) within centimetres. Where the
+    walk from ``root`` stays on the ground for more than BASE_RUN of its
+    length, each low piece of the skeleton is tried from its lowest node, and
+    the walk that leaves the ground soonest is the stem's.
+    """
+    walk = _heaviest_walk(sk, root)
+    ground = float(sk.nodes[:, 2].min()) + BASE_BAND
+    creep = _ground_run(sk.nodes[walk], ground)
+    if creep <= BASE_RUN:
+        return walk
+    low = np.flatnonzero(sk.nodes[:, 2] <= ground)
+    _, piece = connected_components(sk.adjacency()[low][:, low], directed=False)
+    for p in np.unique(piece):
+        members = low[piece == p]
+        foot = int(members[np.argmin(sk.nodes[members, 2])])
+        other = _heaviest_walk(sk, foot)
+        run = _ground_run(sk.nodes[other], ground)
+        if run < creep:
+            walk, creep = other, run
+    return walk
+
+
+def _ground_run(path: np.ndarray, ground: float) -> float:
+    """Length (m) of the polyline ``path`` (P, 3) from its start to where it first rises above ``ground`` (z, m)."""
+    above = np.flatnonzero(path[:, 2] > ground)
+    end = int(above[0]) if len(above) else len(path) - 1
+    return float(np.linalg.norm(np.diff(path[: end + 1], axis=0), axis=1).sum())
 
 
 def straighten_apex(path: np.ndarray) -> tuple[np.ndarray, float]:
