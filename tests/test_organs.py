@@ -229,6 +229,21 @@ def test_a_pot_rim_touched_by_the_lowest_leaf_is_neither_stem_foot_nor_leaf():
     assert m.result["stem_length"] == pytest.approx(twin.truth["stem_length"], rel=0.02)
 
 
+@pytest.mark.parametrize("stage, seed, true_leaf", [(4, 41, 8), (7, 41, 11)])
+def test_a_blade_touching_the_stem_again_is_one_leaf(stage, seed, true_leaf):
+    # The blade comes back to the stem and touches it again, 10-12 cm from the leaf's insertion and 43-45 degrees
+    # round from it: a second region, held by the rest of the blade along a cut across it (1.7 and 0.8 neighbour
+    # edges a point of the piece), one leaf too many.
+    # (Pieces of a blade can also lie in other leaves that touch it; no other leaf is mostly of it.)
+    twin, m = _measured_twin(stage, seed)
+    p = m.plant.fields
+    leafy = p["label"] == Organ.LEAF
+    mostly = [k for k in np.unique(p["instance"][leafy])
+              if np.bincount(p["true_instance"][leafy & (p["instance"] == k)]).argmax() == true_leaf]
+    assert len(mostly) == 1
+    assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
+
+
 @pytest.mark.parametrize("seed, true_leaf", [(81, 2), (82, 1), (71, 2)])
 def test_a_seedling_leaf_clasping_the_stem_is_one_leaf(seed, true_leaf):
     # A seedling's petiole clasps the short stem and the tube parts it round the stem: two pieces inserting at one

@@ -48,6 +48,12 @@ SAME_LEAF_HEIGHT = 0.10
 CLASP_CONTACT = 0.3
 CLASP_AZIMUTH = 45.0
 CLASP_HEIGHT = 0.015
+#: ... or touching by at least WRAP_CONTACT neighbour edges per point of the smaller, leaving the stem within
+#: WRAP_AZIMUTH degrees at most WRAP_HEIGHT m apart: a blade that comes back to the stem and touches it again
+#: (on the twins 0.67-1.7 edges a point, 3-45 degrees, up to 12 cm; two leaves in contact: at most 0.37 a point).
+WRAP_CONTACT = 0.6
+WRAP_AZIMUTH = 50.0
+WRAP_HEIGHT = 0.15
 #: A piece that reaches at most PIECE_REACH m from its insertion, at most PIECE_SHARE of the size of a leafy region
 #: that touches it by at least PIECE_CONTACT neighbour edges per point of the piece, inserted at most
 #: SAME_LEAF_HEIGHT apart: a stretch of that leaf's petiole.
@@ -368,6 +374,13 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     twins. Pieces like these within CLASP_AZIMUTH degrees and CLASP_HEIGHT of
     height are one leaf: two leaves that close in height are at most a few
     nodes apart and turn 52 degrees or more.
+
+    A blade can also come back to the stem and touch it again, up to 12 cm
+    from its insertion and 45 degrees round from it: two regions again, the
+    piece held by the rest of its blade along a cut across it (WRAP_CONTACT
+    or more edges a point of the piece; two leaves lying against each other
+    touched by 0.37 a point at most on the twins). Within WRAP_AZIMUTH degrees
+    and WRAP_HEIGHT of height they are one leaf.
     """
     if len(np.unique(region[leafy])) < 2:
         return region
@@ -393,11 +406,13 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     touching = contact >= SAME_LEAF_CONTACT
     # the pieces of a petiole clasping the stem, parted round it by the tube
     clasped = touching & (contact >= CLASP_CONTACT * size[stub])
+    # a blade that touches the stem again, held by the rest of it along a cut across the blade
+    wrapped = touching & (contact >= WRAP_CONTACT * size[stub])
     cand = touching | held
     if not cand.any():
         return region
-    r1, r2, touching, held, clasped = (links.row[cand], links.col[cand], touching[cand], held[cand],
-                                        clasped[cand])
+    r1, r2, touching, held, clasped, wrapped = (links.row[cand], links.col[cand], touching[cand], held[cand],
+                                                 clasped[cand], wrapped[cand])
     _, foot = cKDTree(axis).query(insertion)
     azimuth = np.full(n, np.nan)
     for r in np.unique(np.r_[r1, r2]):
@@ -408,7 +423,8 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     turn = _turn(azimuth[r1], azimuth[r2])
     rise = np.abs(insertion[r1, 2] - insertion[r2, 2])
     same = ((touching & (turn <= SAME_LEAF_AZIMUTH) | held & (turn < PIECE_TURN)) & (rise <= SAME_LEAF_HEIGHT)
-            | clasped & (turn <= CLASP_AZIMUTH) & (rise <= CLASP_HEIGHT))
+            | clasped & (turn <= CLASP_AZIMUTH) & (rise <= CLASP_HEIGHT)
+            | wrapped & (turn <= WRAP_AZIMUTH) & (rise <= WRAP_HEIGHT))
     if not same.any():
         return region
     merge = coo_matrix((np.ones(int(same.sum())), (r1[same], r2[same])), shape=(n, n))
