@@ -10,7 +10,10 @@ the model frame (inverse of the found gravity frame and the twin's pose) and
 matched to the true nodes as TomatoWUR does (2 cm). Predicted leaves are
 paired with true leaves by their points (a predicted leaf is the true leaf
 that holds most of its points, one to one), and per-leaf length and area are
-compared on those pairs. Prints one line per twin and the pooled scores.
+compared on those pairs. Prints one line per twin and the pooled scores. Leaf counts are also
+scored against the true leaves seen in the cloud (SEEN_POINTS or more of their
+points kept): the twins' occlusion and holes can leave a low leaf with a
+handful of points, which no segmentation can count.
 """
 
 from __future__ import annotations
@@ -35,6 +38,9 @@ from phenomvs.evaluate import (
 from phenomvs.labels import Organ
 
 TRUE_LABEL, TRUE_INSTANCE = "true_label", "true_instance"
+#: A true leaf with fewer points than this in the measured cloud is not seen in it (occluded, or lost to holes): the
+#: segmentation's fewest points for a leaf (:attr:`phenomvs.segment.SegmentOptions.min_leaf_points`).
+SEEN_POINTS = 30
 
 
 def measure_twin(stage: int, seed: int, n_points: int) -> dict:
@@ -81,6 +87,7 @@ def score_twin(twin, m, seconds: float = float("nan")) -> dict:
         "stage": twin.truth["twin"]["stage"], "seed": twin.truth["twin"]["seed"], "seconds": seconds,
         "node_number": (truth["node_number"], res.get("node_number")),
         "leaf_number": (truth["leaf_number"], res.get("leaf_number")),
+        "leaves_seen": int(np.sum(np.bincount(t_ins[(t_lab == Organ.LEAF) & (t_ins > 0)]) >= SEEN_POINTS)),
         "fruit_count": (truth["fruit_count"], res.get("fruit_count")),
         "stem_length": (truth["stem_length"], res.get("stem_length")),
         "internode_length_mean": (truth["internode_length_mean"], res.get("internode_length_mean")),
@@ -120,6 +127,9 @@ def summary(rows: list[dict]) -> dict:
         "twins": len(rows),
         "node_number_exact": exact("node_number"), "leaf_number_exact": exact("leaf_number"),
         "fruit_count_exact": exact("fruit_count"),
+        # against the true leaves seen in the cloud; rows of older runs have no leaves_seen
+        "leaf_number_exact_seen": float(np.mean([r["leaf_number"][1] == r.get("leaves_seen", r["leaf_number"][0])
+                                                 for r in rows])),
         "fruit_count_mae": float(np.mean([abs(t - (p or 0)) for t, p in (r["fruit_count"] for r in rows)])),
         "node_p_r_f1": (nodes.precision, nodes.recall, nodes.f1),
         "edge_p_r_f1": (edges.precision, edges.recall, edges.f1),

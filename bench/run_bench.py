@@ -250,6 +250,8 @@ def organ_markdown(o: dict) -> str:
          "≥ 90 %, never off by > 1"),
         ("leaf number exact (share of plants; largest error)", f"{o['leaf_number_exact'][0]:.0%} (±{o['leaf_number_exact'][1]})",
          "≥ 90 %"),
+        ("leaf number exact against the leaves seen in the cloud (30 points or more)",
+         f"{o['leaf_number_exact_seen']:.0%}", "—"),
         ("node precision / recall / F1 at 2 cm", p3(o["node_p_r_f1"]), "F1 ≥ 0.90"),
         ("edge precision / recall / F1", p3(o["edge_p_r_f1"]), "—"),
         ("internode length MAPE (N matched / unmatched)",
