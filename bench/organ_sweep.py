@@ -10,10 +10,11 @@ the model frame (inverse of the found gravity frame and the twin's pose) and
 matched to the true nodes as TomatoWUR does (2 cm). Predicted leaves are
 paired with true leaves by their points (a predicted leaf is the true leaf
 that holds most of its points, one to one), and per-leaf length and area are
-compared on those pairs. Prints one line per twin and the pooled scores. Leaf counts are also
-scored against the true leaves seen in the cloud (SEEN_POINTS or more of their
-points kept): the twins' occlusion and holes can leave a low leaf with a
-handful of points, which no segmentation can count.
+compared on those pairs. Prints one line per twin and the pooled scores.
+Leaf counts are also scored against the true leaves seen in the cloud
+(SEEN_POINTS or more of their points kept): the twins' occlusion and holes
+can leave a low leaf with a handful of points, which no segmentation can
+count.
 """
 
 from __future__ import annotations
@@ -127,9 +128,7 @@ def summary(rows: list[dict]) -> dict:
         "twins": len(rows),
         "node_number_exact": exact("node_number"), "leaf_number_exact": exact("leaf_number"),
         "fruit_count_exact": exact("fruit_count"),
-        # against the true leaves seen in the cloud; rows of older runs have no leaves_seen
-        "leaf_number_exact_seen": float(np.mean([r["leaf_number"][1] == r.get("leaves_seen", r["leaf_number"][0])
-                                                 for r in rows])),
+        "leaf_number_exact_seen": float(np.mean([r["leaf_number"][1] == r["leaves_seen"] for r in rows])),
         "fruit_count_mae": float(np.mean([abs(t - (p or 0)) for t, p in (r["fruit_count"] for r in rows)])),
         "node_p_r_f1": (nodes.precision, nodes.recall, nodes.f1),
         "edge_p_r_f1": (edges.precision, edges.recall, edges.f1),

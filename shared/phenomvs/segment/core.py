@@ -411,8 +411,8 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     cand = touching | held
     if not cand.any():
         return region
-    r1, r2, touching, held, clasped, wrapped = (links.row[cand], links.col[cand], touching[cand], held[cand],
-                                                 clasped[cand], wrapped[cand])
+    r1, r2 = links.row[cand], links.col[cand]
+    touching, held, clasped, wrapped = (rule[cand] for rule in (touching, held, clasped, wrapped))
     _, foot = cKDTree(axis).query(insertion)
     azimuth = np.full(n, np.nan)
     for r in np.unique(np.r_[r1, r2]):
@@ -670,8 +670,9 @@ def _soil_pieces(q: np.ndarray, qc: np.ndarray | None, leafy: np.ndarray, graph,
     A low leaf resting on the pot's rim or on a soil crust brings it into the
     isolated plant, and the split by insertion gives it to that leaf (on the
     twins a grey rim 13 cm out from the stem went to the two lowest leaves
-    and made them 46 cm long). A leaf is green however low it hangs; without colours
-    nothing is soil.
+    and made them 46 cm long). A leaf is green however low it hangs;
+    without colours nothing is soil. :func:`_soil` takes whole regions that
+    are soil; this, the soil within a leaf's region.
     """
     out = np.zeros(len(q), dtype=bool)
     if qc is None:
