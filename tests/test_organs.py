@@ -9,6 +9,8 @@ frame and matched as TomatoWUR does (2 cm).
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 import pytest
 
@@ -26,9 +28,11 @@ STAGES = (1, 3, 5, 7)
 SEED = 41
 
 
+@lru_cache(maxsize=None)
 def _measured_twin(stage: int, seed: int, n_points: int = 150_000):
     """(twin, measurement) of a twin measured without hints, its true labels carried as ``true_label`` and
-    ``true_instance`` fields of the measured plant."""
+    ``true_instance`` fields of the measured plant. Measured once a module (a twin and its measurement are
+    deterministic, and the tests only read them): several tests look at the same twin."""
     twin = make_twin(stage, seed, n_points)
     fields = {"true_label": twin.cloud.fields["label"], "true_instance": twin.cloud.fields["instance"]}
     return twin, measure_plant(PointCloud(twin.cloud.points, colors=twin.cloud.colors, fields=fields))
@@ -47,6 +51,13 @@ def _true_leaf(p, true_leaf: int) -> np.ndarray:
 def _main_leaf(p, true_leaf: int) -> int:
     """The predicted leaf holding most of the true leaf ``true_leaf``."""
     return int(np.bincount(p["instance"][_true_leaf(p, true_leaf)]).argmax())
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _forget_measured_twins():
+    """Let the module's measured twins go when its tests are done (about 50 MB each)."""
+    yield
+    _measured_twin.cache_clear()
 
 
 @pytest.fixture(scope="module")
@@ -203,6 +214,15 @@ def test_a_stretch_of_petiole_cut_off_by_the_tube_joins_its_leaf():
     assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
 
 
+def test_a_stretch_of_petiole_cut_off_above_and_below_joins_its_leaf():
+    # Stage 1, seed 1007 at the bench's 200k points: the tube claims the youngest leaf's petiole below and above a
+    # stretch of it; that stretch (50 points) touches no other leafy point, 6 mm below the rest of the leaf and 7
+    # degrees round from it: 4 leaves of 3 before.
+    twin, m = _measured_twin(1, 1007, 200_000)
+    assert _leaves_holding(m.plant.fields, 3, at_least=20) == 1
+    assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
+
+
 def test_a_small_whole_leaf_touching_a_larger_one_stays_a_leaf():
     # Stage 4, seed 52: the lowest leaf (650 points) lies against leaf 3 along much of its length; it is
     # small beside it like a cut-off stretch of petiole, but it reaches 11 cm from the stem, not 4: joined,
@@ -229,11 +249,11 @@ def test_a_pot_rim_touched_by_the_lowest_leaf_is_neither_stem_foot_nor_leaf():
     assert m.result["stem_length"] == pytest.approx(twin.truth["stem_length"], rel=0.02)
 
 
-@pytest.mark.parametrize("stage, seed, true_leaf", [(4, 41, 8), (7, 41, 11)])
+@pytest.mark.parametrize("stage, seed, true_leaf", [(4, 41, 8), (7, 41, 11), (6, 41, 11)])
 def test_a_blade_touching_the_stem_again_is_one_leaf(stage, seed, true_leaf):
-    # The blade comes back to the stem and touches it again, 10-12 cm from the leaf's insertion and 43-45 degrees
-    # round from it: a second region, held by the rest of the blade along a cut across it (1.7 and 0.8 neighbour
-    # edges a point of the piece), one leaf too many.
+    # The blade comes back to the stem and touches it again, 10-12 cm from the leaf's insertion and 43-47 degrees
+    # round from it: a second region, held by the other along a cut across the blade (1.7 and 0.8 neighbour edges
+    # a point of the blade's piece; at 6/41, 0.45 a point of the petiole's piece, 12 cm below), one leaf too many.
     # (Pieces of a blade can also lie in other leaves that touch it; no other leaf is mostly of it.)
     twin, m = _measured_twin(stage, seed)
     p = m.plant.fields

@@ -156,6 +156,36 @@ def test_the_stem_walk_starts_at_the_stem_foot_not_on_a_pot_rim():
     np.testing.assert_array_equal(walk_from_stem_foot(sk, root=n_rim + n_leaf), walk)
 
 
+def _leaf_stub(azimuth_deg: float, height: float, n: int, rng) -> np.ndarray:
+    """``n`` points of a petiole leaving a vertical stem (radius 4 mm, axis x = y = 0) at ``height`` (m), 2 cm out
+    at ``azimuth_deg``; the first two touch the stem."""
+    out = np.r_[0.004, 0.005, rng.uniform(0.006, 0.02, n - 2)]
+    a = np.radians(azimuth_deg + rng.normal(0.0, 3.0, n))
+    return np.column_stack([out * np.cos(a), out * np.sin(a), height + 0.2 * (out - 0.004)])
+
+
+@pytest.mark.parametrize("azimuth, height, hidden", [
+    (140.0, 0.060, True),   # the lowest leaf, turned a node's 137.5 degrees from the next, 2 cm below it
+    (40.0, 0.060, False),   # a piece of the next leaf, its blade drooping to the stem on its side
+    (140.0, 0.077, False),  # on the far side but at the same height: a piece of a petiole clasping the stem
+    (140.0, 0.110, False),  # above the leaves: a piece of a seedling's youngest leaf, which the tube swallows
+    (140.0, 0.030, False),  # at the foot, where a piece that small is as likely a clod or an MVS floater
+])
+def test_a_low_leaf_hidden_by_the_canopy_is_told_from_a_piece_of_another(azimuth, height, hidden):
+    from phenomvs.segment.core import _hidden_leaves
+
+    # leaf 0 at 8 cm, leaf 1 at 10 cm on the far side, and the small piece 2 that touches leaf 0 most
+    rng = np.random.default_rng(5)
+    points = np.vstack([_leaf_stub(0.0, 0.08, 400, rng), _leaf_stub(-137.5, 0.10, 400, rng),
+                        _leaf_stub(azimuth, height, 20, rng)])
+    group = np.repeat([0, 1, 2], [400, 400, 20])
+    core = np.hypot(points[:, 0], points[:, 1]) <= 0.0055
+    foot = points * [0.0, 0.0, 1.0]
+    out = _hidden_leaves(points, group, core, foot, partner=np.array([-1, -1, 0]),
+                         candidates=np.array([False, False, True]), leaves=np.array([True, True, False]))
+    assert out.tolist() == [False, False, hidden]
+
+
 def test_pca_features_at_some_points_are_theirs_among_all():
     from phenomvs.segment.features import pca_features
 

@@ -31,6 +31,10 @@ APEX_REACH = 0.025
 #: top is the youngest leaf, however small (on the twins 23-29 analysed points, 2-3 cm long).
 SPROUT_SHARE = 0.5
 SPROUT_RISE = 0.01
+#: A region that small touching the stem HIDDEN_RISE m or more below every leaf's insertion, and leaving the stem
+#: HIDDEN_TURN degrees or more round from the region it touches most, is the lowest leaf, which the canopy hides.
+HIDDEN_TURN = 90.0
+HIDDEN_RISE = 0.01
 #: Gap in azimuth (degrees) round the stem, or in height (m), that parts two petioles' contacts.
 SPLIT_AZIMUTH = 60.0
 SPLIT_HEIGHT = 0.008
@@ -50,8 +54,8 @@ CLASP_AZIMUTH = 45.0
 CLASP_HEIGHT = 0.015
 #: ... or touching by at least WRAP_CONTACT neighbour edges per point of the smaller, leaving the stem within
 #: WRAP_AZIMUTH degrees at most WRAP_HEIGHT m apart: a blade that comes back to the stem and touches it again
-#: (on the twins 0.67-1.7 edges a point, 3-45 degrees, up to 12 cm; two leaves in contact: at most 0.37 a point).
-WRAP_CONTACT = 0.6
+#: (on the twins 0.45-1.7 edges a point, 3-47 degrees, up to 12 cm; two leaves in contact: at most 0.37 a point).
+WRAP_CONTACT = 0.4
 WRAP_AZIMUTH = 50.0
 WRAP_HEIGHT = 0.15
 #: A piece that reaches at most PIECE_REACH m from its insertion, at most PIECE_SHARE of the size of a leafy region
@@ -266,20 +270,18 @@ def _branches(q, graph, stem, axis, radius, vox, options):
     size = np.bincount(reg, minlength=nc)
     sprout = _youngest_leaves(reg, q[rest, 2], size, top, options.min_leaf_points)
     g = sub.tocoo()
+    # ... and a low leaf that the canopy hides from most cameras may be as small, but it is a leaf of its own
+    small = (size > 0) & (size < options.min_leaf_points) & ~sprout
+    sprout |= _hidden_leaves(q[rest], reg, touch, reach_axis[near_ax], _partners(q[rest], reg, g, small),
+                             small & (size >= SPROUT_SHARE * options.min_leaf_points), size >= options.min_leaf_points)
     for _ in range(3):
         small = (size > 0) & (size < options.min_leaf_points) & ~sprout
         if not small.any():
             break
-        a, b = reg[g.row], reg[g.col]
-        cross = (a != b) & small[a]
-        if not cross.any():
-            break
-        links = coo_matrix((np.ones(int(cross.sum())), (a[cross], b[cross])), shape=(nc, nc)).tocsr().tocoo()
-        best = np.full(nc, -1)
-        o = np.lexsort((-links.data, links.row))
-        first = o[np.r_[True, links.row[o[1:]] != links.row[o[:-1]]]]
-        best[links.row[first]] = links.col[first]
+        best = _most_linked(reg, g, small, nc)
         move = small & (best >= 0)
+        if not move.any():
+            break
         mapping = np.arange(nc)
         mapping[move] = best[move]
         reg = mapping[reg]
@@ -376,43 +378,56 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     nodes apart and turn 52 degrees or more.
 
     A blade can also come back to the stem and touch it again, up to 12 cm
-    from its insertion and 45 degrees round from it: two regions again, the
-    piece held by the rest of its blade along a cut across it (WRAP_CONTACT
-    or more edges a point of the piece; two leaves lying against each other
-    touched by 0.37 a point at most on the twins). Within WRAP_AZIMUTH degrees
-    and WRAP_HEIGHT of height they are one leaf.
+    from its insertion and 47 degrees round from it: two regions again, one
+    held by the other along a cut across the blade (WRAP_CONTACT or more
+    edges a point of the smaller: 0.45 where the smaller is the petiole's
+    piece, 6/41 of the sweep, 0.67-1.7 where it is the blade's; two leaves
+    lying against each other touched by 0.37 a point at most on the twins).
+    Within WRAP_AZIMUTH degrees and WRAP_HEIGHT of height they are one leaf.
+
+    Where the tube claims a petiole both below and above a stretch of it,
+    that stretch is a region touching no other leafy point: small (PIECE_REACH,
+    PIECE_SHARE) and leaving the stem within SAME_LEAF_AZIMUTH degrees of a
+    leaf inserted within CLASP_HEIGHT of it (the youngest leaf of a seedling,
+    1/1007 of the bench's cohort: 7 degrees and 6 mm apart), it is a piece of
+    that leaf; two leaves that close in height turn 52 degrees or more.
     """
     if len(np.unique(region[leafy])) < 2:
         return region
     g = graph.tocoo()
     a, b = region[g.row], region[g.col]
     cross = leafy[g.row] & leafy[g.col] & (a != b)
-    if not cross.any():
-        return region
     n = len(insertion)
     lo, hi = np.minimum(a[cross], b[cross]), np.maximum(a[cross], b[cross])
     links = coo_matrix((np.ones(len(lo)), (lo, hi)), shape=(n, n)).tocsr().tocoo()
-    contact = links.data / 2  # each undirected edge is stored both ways
+    # the pairs in contact, and those inserted within CLASP_HEIGHT of each other, in contact or not
+    ids = np.unique(region[leafy])
+    i, j = np.triu_indices(len(ids), 1)
+    close = np.abs(insertion[ids[i], 2] - insertion[ids[j], 2]) <= CLASP_HEIGHT
+    r1, r2 = np.unique(np.r_[np.c_[links.row, links.col], np.c_[ids[i][close], ids[j][close]]], axis=0).T
+    contact = links.toarray()[r1, r2] / 2  # each undirected edge is stored both ways
     # A short stretch of petiole cut off by the tube hugs the stem, where its own azimuth means little; it is
     # known by being short, small beside the region it touches, and held by it along much of its length.
     size = np.bincount(region[leafy], minlength=n)
     reach = np.zeros(n)
     leafy_at = np.flatnonzero(leafy)
     np.maximum.at(reach, region[leafy_at], np.linalg.norm(q[leafy_at] - insertion[region[leafy_at]], axis=1))
-    stub = np.where(size[links.row] <= size[links.col], links.row, links.col)
-    whole = np.where(stub == links.row, links.col, links.row)
-    held = ((reach[stub] <= PIECE_REACH) & (size[stub] <= PIECE_SHARE * size[whole])
-            & (contact >= PIECE_CONTACT * size[stub]))
+    stub = np.where(size[r1] <= size[r2], r1, r2)
+    whole = np.where(stub == r1, r2, r1)
+    piece = (reach[stub] <= PIECE_REACH) & (size[stub] <= PIECE_SHARE * size[whole])
+    held = piece & (contact >= PIECE_CONTACT * size[stub])
     touching = contact >= SAME_LEAF_CONTACT
     # the pieces of a petiole clasping the stem, parted round it by the tube
     clasped = touching & (contact >= CLASP_CONTACT * size[stub])
     # a blade that touches the stem again, held by the rest of it along a cut across the blade
     wrapped = touching & (contact >= WRAP_CONTACT * size[stub])
-    cand = touching | held
+    # a stretch of petiole cut off by the tube above and below, touching no other leafy point
+    cut = piece & (contact == 0)
+    cand = touching | held | cut
     if not cand.any():
         return region
-    r1, r2 = links.row[cand], links.col[cand]
-    touching, held, clasped, wrapped = (rule[cand] for rule in (touching, held, clasped, wrapped))
+    r1, r2 = r1[cand], r2[cand]
+    touching, held, clasped, wrapped, cut = (rule[cand] for rule in (touching, held, clasped, wrapped, cut))
     _, foot = cKDTree(axis).query(insertion)
     azimuth = np.full(n, np.nan)
     for r in np.unique(np.r_[r1, r2]):
@@ -424,7 +439,8 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     rise = np.abs(insertion[r1, 2] - insertion[r2, 2])
     same = ((touching & (turn <= SAME_LEAF_AZIMUTH) | held & (turn < PIECE_TURN)) & (rise <= SAME_LEAF_HEIGHT)
             | clasped & (turn <= CLASP_AZIMUTH) & (rise <= CLASP_HEIGHT)
-            | wrapped & (turn <= WRAP_AZIMUTH) & (rise <= WRAP_HEIGHT))
+            | wrapped & (turn <= WRAP_AZIMUTH) & (rise <= WRAP_HEIGHT)
+            | cut & (turn <= SAME_LEAF_AZIMUTH) & (rise <= CLASP_HEIGHT))
     if not same.any():
         return region
     merge = coo_matrix((np.ones(int(same.sum())), (r1[same], r2[same])), shape=(n, n))
@@ -581,6 +597,78 @@ def _youngest_leaves(group: np.ndarray, height: np.ndarray, size: np.ndarray, to
     high = np.full(len(size), -np.inf)
     np.maximum.at(high, group, height)
     return (size >= SPROUT_SHARE * min_points) & (high >= top + SPROUT_RISE)
+
+
+def _most_linked(group: np.ndarray, graph, which: np.ndarray, n: int) -> np.ndarray:
+    """For each of the ``n`` groups flagged in ``which`` (n,), the other group it shares most edges of ``graph``
+    (COO, over the points whose group is ``group``) with; -1 for the others and where none."""
+    a, b = group[graph.row], group[graph.col]
+    cross = (a != b) & which[a]
+    best = np.full(n, -1)
+    if not cross.any():
+        return best
+    links = coo_matrix((np.ones(int(cross.sum())), (a[cross], b[cross])), shape=(n, n)).tocsr().tocoo()
+    o = np.lexsort((-links.data, links.row))
+    first = o[np.r_[True, links.row[o[1:]] != links.row[o[:-1]]]]
+    best[links.row[first]] = links.col[first]
+    return best
+
+
+def _partners(points: np.ndarray, group: np.ndarray, graph, small: np.ndarray) -> np.ndarray:
+    """The group (G,) each ``small`` (G,) one would join: the one it shares most edges of ``graph`` with, or for
+    a piece touching none, the group of the nearest point not in a small one; -1 for the others."""
+    partner = _most_linked(group, graph, small, len(small))
+    alone = np.flatnonzero(small & (partner < 0))
+    big = ~small[group]
+    if len(alone) and big.any():
+        tree, big_group = cKDTree(points[big]), group[big]
+        for c in alone:
+            _, j = tree.query(points[group == c])
+            partner[c] = np.bincount(big_group[j]).argmax()
+    return partner
+
+
+def _hidden_leaves(points: np.ndarray, group: np.ndarray, core: np.ndarray, foot: np.ndarray, partner: np.ndarray,
+                   candidates: np.ndarray, leaves: np.ndarray) -> np.ndarray:
+    """Whether each group (G,) among ``candidates`` (G,) is the lowest leaf, seen only in part, and not a piece of
+    its ``partner`` (G,; the group it touches most, -1 for none).
+
+    The canopy hides the lowest leaf of a grown plant from most cameras: on
+    the twins 18-24 of its analysed points are left, fewer than a leaf's
+    fewest, and it was merged into the leaf above. It still touches the stem
+    (``core`` (K,): the points that do) HIDDEN_RISE or more below the
+    insertions of all the ``leaves`` (G,; the groups big enough to be leaves)
+    and leaves it HIDDEN_TURN degrees or more round from its partner (137-151
+    degrees on the twins). A piece of a leaf cut off at the stem leaves on
+    that leaf's side (40-48 degrees at the apex), and the pieces of a
+    seedling's youngest leaf, which the tube swallows, lie above the leaves
+    below it. Below SOIL_HEIGHT a piece that small is as likely a clod or an
+    MVS floater at the stem's foot (seedling 1/22 of the sweep), and no leaf
+    of the twins inserts that low. ``points`` (K, 3) and ``foot`` (K, 3),
+    each point's nearest axis point, m.
+    """
+    out = np.zeros(len(candidates), dtype=bool)
+    inserted = [np.median(points[core & (group == r), 2]) for r in np.flatnonzero(leaves) if (core & (group == r)).any()]
+    if not inserted:
+        return out
+    floor = min(inserted) - HIDDEN_RISE
+    for c in np.flatnonzero(candidates & (partner >= 0)):
+        mine, theirs = core & (group == c), core & (group == partner[c])
+        if not mine.any() or not theirs.any():
+            continue
+        here, there = np.median(points[mine], axis=0), np.median(points[theirs], axis=0)
+        turn = _turn(*(_leaving_azimuth(points, foot, group == r, at) for r, at in ((c, here), (partner[c], there))))
+        out[c] = turn >= HIDDEN_TURN and SOIL_HEIGHT <= here[2] <= floor
+    return out
+
+
+def _leaving_azimuth(points: np.ndarray, foot: np.ndarray, members: np.ndarray, insertion: np.ndarray) -> float:
+    """Azimuth (degrees) in which the ``members`` (K,) of a region leave the stem: the mean offset from their
+    ``foot`` (K, 3) on the axis of those within SAME_LEAF_REACH of its ``insertion`` (3,), m."""
+    near = members & (np.linalg.norm(points - insertion, axis=1) < SAME_LEAF_REACH)
+    at = near if near.any() else members
+    out = (points[at] - foot[at]).mean(axis=0)
+    return float(np.degrees(np.arctan2(out[1], out[0])))
 
 
 def _turn(a, b):
