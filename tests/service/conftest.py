@@ -95,19 +95,31 @@ def _engines():
         engine.dispose()
 
 
+#: Every sequence owned by a column of the named tables (serial or identity), set back to its start: what
+#: ``TRUNCATE ... RESTART IDENTITY`` does to them.
+_RESTART_OWNED_SEQUENCES = text(
+    "SELECT setval(seq.oid, pg_sequence.seqstart, false) FROM pg_class seq"
+    " JOIN pg_sequence ON pg_sequence.seqrelid = seq.oid"
+    " JOIN pg_depend dep ON dep.objid = seq.oid AND dep.classid = 'pg_class'::regclass AND dep.deptype IN ('a', 'i')"
+    " JOIN pg_class tab ON tab.oid = dep.refobjid"
+    " WHERE seq.relkind = 'S' AND tab.relname = ANY(:tables)")
+
+
 @pytest.fixture
 def db_url(migrated_url, _engines):
     """The backend's database, emptied before the test (faster than migrating per test)."""
     engine = _engines.get(migrated_url) or _engines.setdefault(migrated_url, make_engine(migrated_url))
     with engine.begin() as connection:
         tables = [t.name for t in reversed(migrate.load_models().sorted_tables)]
+        # DELETE, dependents first (every foreign key cascades anyway), on both backends. Not Postgres's
+        # TRUNCATE: it gives each table a new file and syncs it, 0.55 s a test on the 20 (nearly empty)
+        # tables, against 10 ms for the DELETEs; its RESTART IDENTITY is the setval below.
+        for table in tables:
+            connection.execute(text(f"DELETE FROM {table}"))
         if engine.dialect.name == "postgresql":
-            connection.execute(text(f"TRUNCATE {', '.join(tables)} RESTART IDENTITY CASCADE"))
-        else:
-            for table in tables:
-                connection.execute(text(f"DELETE FROM {table}"))
-            connection.execute(text("DELETE FROM sqlite_sequence")) if engine.dialect.has_table(
-                connection, "sqlite_sequence") else None
+            connection.execute(_RESTART_OWNED_SEQUENCES, {"tables": tables})
+        elif engine.dialect.has_table(connection, "sqlite_sequence"):
+            connection.execute(text("DELETE FROM sqlite_sequence"))
     return migrated_url
 
 

@@ -40,8 +40,11 @@ def _missing(reason: str):
     pytest.skip(reason)
 
 
-@pytest.fixture(params=["embedded", "postgres-redis"])
-def backend(request, tmp_path):
+# Module-scoped, the service of a backend (and its database) is started once for all the tests on it: the
+# cloud test and the photo test share the postgres-redis one (each works in a project of its own), which saves a
+# start (migrations, uvicorn, a Celery worker: 5-9 s) and a stop (2-4 s).
+@pytest.fixture(scope="module", params=["embedded", "postgres-redis"])
+def backend(request):
     """Environment variables of the service for one backend (nothing for the embedded defaults)."""
     if request.param == "embedded":
         yield {}
@@ -62,18 +65,19 @@ def backend(request, tmp_path):
     redis.Redis.from_url(REDIS).flushdb()
 
 
-@pytest.fixture
-def service(backend, tmp_path):
-    """The running service: its base URL and the admin key it printed on first start."""
+@pytest.fixture(scope="module")
+def service(backend, tmp_path_factory):
+    """The running service of a backend: its base URL, the admin key it printed on first start and its log file."""
+    folder = tmp_path_factory.mktemp("serve")
     port = _free_port()
-    log = open(tmp_path / "serve.log", "w+")
-    environment = {**os.environ, **backend, "PHENOMVS_STATE_DIR": str(tmp_path / "state")}
+    log = open(folder / "serve.log", "w+")
+    environment = {**os.environ, **backend, "PHENOMVS_STATE_DIR": str(folder / "state")}
     process = subprocess.Popen([sys.executable, "-m", "phenomvs", "serve", "--port", str(port)], env=environment,
                                stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     url = f"http://127.0.0.1:{port}"
     try:
         key = _wait_ready(process, url, log)
-        yield url, key
+        yield url, key, folder / "serve.log"
     finally:
         os.killpg(process.pid, signal.SIGTERM)
         try:
@@ -103,7 +107,7 @@ def _wait_ready(process, url: str, log) -> str:
 
 
 def test_a_twin_cloud_goes_from_upload_to_traits_over_http(service, tmp_path):
-    url, key = service
+    url, key, log = service
     api = httpx.Client(base_url=f"{url}/api/v1", headers={"Authorization": f"Bearer {key}"}, timeout=30)
     twin = make_twin(stage=4, seed=11, n_points=120_000)
     cloud = write_cloud(tmp_path / "plant.ply", twin.cloud)
@@ -147,7 +151,7 @@ def test_a_twin_cloud_goes_from_upload_to_traits_over_http(service, tmp_path):
     assert part.status_code == 206 and part.content == b"ply\nformat"
 
     # The API's and the worker's JSON log lines both carry the job id.
-    lines = [json.loads(line) for line in (tmp_path / "serve.log").read_text().splitlines() if line.startswith("{")]
+    lines = [json.loads(line) for line in log.read_text().splitlines() if line.startswith("{")]
     loggers = {line["logger"] for line in lines if line.get("job_id") == job_id}
     assert {"phenomvs.api.access", "phenomvs.worker"} <= loggers
 
@@ -155,7 +159,7 @@ def test_a_twin_cloud_goes_from_upload_to_traits_over_http(service, tmp_path):
 @pytest.mark.parametrize("backend", ["postgres-redis"], indirect=True)
 def test_a_twin_photo_capture_goes_from_upload_to_traits_over_http(service, ring_twin):
     """The photo path: 30 rendered photos in two rings, uploaded in one request, reconstructed and measured."""
-    url, key = service
+    url, key, _ = service
     api = httpx.Client(base_url=f"{url}/api/v1", headers={"Authorization": f"Bearer {key}"}, timeout=60)
     twin, rendered = ring_twin
     floor_z = json.loads((rendered / "cameras.json").read_text())["floor_z"]
@@ -181,7 +185,7 @@ def test_a_twin_photo_capture_goes_from_upload_to_traits_over_http(service, ring
         job = api.get(f"/projects/{project}/jobs/{job_id}").json()
         if job["state"] in ("succeeded", "failed", "canceled"):
             break
-        time.sleep(2)
+        time.sleep(0.5)  # a status poll is a few ms; a longer wait only adds to the test's time after the job ends
     assert job["state"] == "succeeded", (job["error"], job["log"][-5:])
     traits = api.get(f"/projects/{project}/jobs/{job_id}/traits").json()
     for name in ("plant_height", "plant_width", "plant_depth"):
