@@ -223,6 +223,16 @@ def test_a_stretch_of_petiole_cut_off_above_and_below_joins_its_leaf():
     assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
 
 
+def test_the_lowest_leaf_that_the_canopy_hides_is_a_leaf_of_its_own():
+    # Stage 6, seed 41: the cameras see 34 points of the lowest leaf (17 analysed), fewer than a region needs; it
+    # was merged into leaf 2, 2 cm higher and on the other side of the stem.
+    twin, m = _measured_twin(6, 41)
+    p = m.plant.fields
+    assert _true_leaf(p, 1).sum() >= 0.8 * _of_true_leaf(p, 1).sum()
+    assert _main_leaf(p, 1) != _main_leaf(p, 2)
+    assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
+
+
 def test_a_small_whole_leaf_touching_a_larger_one_stays_a_leaf():
     # Stage 4, seed 52: the lowest leaf (650 points) lies against leaf 3 along much of its length; it is
     # small beside it like a cut-off stretch of petiole, but it reaches 11 cm from the stem, not 4: joined,
