@@ -179,9 +179,9 @@ def test_a_low_leaf_hidden_by_the_canopy_is_told_from_a_piece_of_another(azimuth
     points = np.vstack([_leaf_stub(0.0, 0.08, 400, rng), _leaf_stub(-137.5, 0.10, 400, rng),
                         _leaf_stub(azimuth, height, 20, rng)])
     group = np.repeat([0, 1, 2], [400, 400, 20])
-    core = np.hypot(points[:, 0], points[:, 1]) <= 0.0055
+    seeds = np.flatnonzero(np.hypot(points[:, 0], points[:, 1]) <= 0.0055)  # the points touching the stem
     foot = points * [0.0, 0.0, 1.0]
-    out = _hidden_leaves(points, group, core, foot, partner=np.array([-1, -1, 0]),
+    out = _hidden_leaves(points, group, seeds, foot, partner=np.array([-1, -1, 0]),
                          candidates=np.array([False, False, True]), leaves=np.array([True, True, False]))
     assert out.tolist() == [False, False, hidden]
 

@@ -272,7 +272,7 @@ def _branches(q, graph, stem, axis, radius, vox, options):
     g = sub.tocoo()
     # ... and a low leaf that the canopy hides from most cameras may be as small, but it is a leaf of its own
     small = (size > 0) & (size < options.min_leaf_points) & ~sprout
-    sprout |= _hidden_leaves(q[rest], reg, touch, reach_axis[near_ax], _partners(q[rest], reg, g, small),
+    sprout |= _hidden_leaves(q[rest], reg, seeds, reach_axis[near_ax], _partners(q[rest], reg, g, small),
                              small & (size >= SPROUT_SHARE * options.min_leaf_points), size >= options.min_leaf_points)
     for _ in range(3):
         small = (size > 0) & (size < options.min_leaf_points) & ~sprout
@@ -431,10 +431,7 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     _, foot = cKDTree(axis).query(insertion)
     azimuth = np.full(n, np.nan)
     for r in np.unique(np.r_[r1, r2]):
-        members = q[leafy & (region == r)]
-        near = members[np.linalg.norm(members - insertion[r], axis=1) < SAME_LEAF_REACH]
-        out = (near if len(near) else members).mean(axis=0) - axis[foot[r]]
-        azimuth[r] = np.degrees(np.arctan2(out[1], out[0]))
+        azimuth[r] = _leaving_azimuth(q, axis[foot[r]], leafy & (region == r), insertion[r])
     turn = _turn(azimuth[r1], azimuth[r2])
     rise = np.abs(insertion[r1, 2] - insertion[r2, 2])
     same = ((touching & (turn <= SAME_LEAF_AZIMUTH) | held & (turn < PIECE_TURN)) & (rise <= SAME_LEAF_HEIGHT)
@@ -628,46 +625,50 @@ def _partners(points: np.ndarray, group: np.ndarray, graph, small: np.ndarray) -
     return partner
 
 
-def _hidden_leaves(points: np.ndarray, group: np.ndarray, core: np.ndarray, foot: np.ndarray, partner: np.ndarray,
+def _hidden_leaves(points: np.ndarray, group: np.ndarray, seeds: np.ndarray, foot: np.ndarray, partner: np.ndarray,
                    candidates: np.ndarray, leaves: np.ndarray) -> np.ndarray:
     """Whether each group (G,) among ``candidates`` (G,) is the lowest leaf, seen only in part, and not a piece of
     its ``partner`` (G,; the group it touches most, -1 for none).
 
     The canopy hides the lowest leaf of a grown plant from most cameras: on
-    the twins 18-24 of its analysed points are left, fewer than a leaf's
+    the twins 18-26 of its analysed points are left, fewer than a leaf's
     fewest, and it was merged into the leaf above. It still touches the stem
-    (``core`` (K,): the points that do) HIDDEN_RISE or more below the
-    insertions of all the ``leaves`` (G,; the groups big enough to be leaves)
-    and leaves it HIDDEN_TURN degrees or more round from its partner (137-151
-    degrees on the twins). A piece of a leaf cut off at the stem leaves on
-    that leaf's side (40-48 degrees at the apex), and the pieces of a
-    seedling's youngest leaf, which the tube swallows, lie above the leaves
-    below it. Below SOIL_HEIGHT a piece that small is as likely a clod or an
-    MVS floater at the stem's foot (seedling 1/22 of the sweep), and no leaf
-    of the twins inserts that low. ``points`` (K, 3) and ``foot`` (K, 3),
-    each point's nearest axis point, m.
+    (``seeds``: indices of the points that do; a group's insertion is their
+    median, :func:`_insertions`) HIDDEN_RISE or more below the insertions of
+    all the ``leaves`` (G,; the groups big enough to be leaves) and leaves it
+    HIDDEN_TURN degrees or more round from its partner (137-151 degrees on
+    the twins). A piece of a leaf cut off at the stem leaves on that leaf's
+    side (40-48 degrees at the apex), and the pieces of a seedling's youngest
+    leaf, which the tube swallows, lie above the leaves below it. Below
+    SOIL_HEIGHT a piece that small is as likely a clod or an MVS floater at
+    the stem's foot (seedling 1/22 of the sweep), and no leaf of the twins
+    inserts that low. ``points`` (K, 3) and ``foot`` (K, 3), each point's
+    nearest axis point, m.
     """
     out = np.zeros(len(candidates), dtype=bool)
-    inserted = [np.median(points[core & (group == r), 2]) for r in np.flatnonzero(leaves) if (core & (group == r)).any()]
-    if not inserted:
+    touching, insertion = _insertions(group, seeds, points, len(candidates))
+    inserted = leaves & (touching > 0)
+    if not inserted.any():
         return out
-    floor = min(inserted) - HIDDEN_RISE
-    for c in np.flatnonzero(candidates & (partner >= 0)):
-        mine, theirs = core & (group == c), core & (group == partner[c])
-        if not mine.any() or not theirs.any():
+    floor = insertion[inserted, 2].min() - HIDDEN_RISE
+    for c in np.flatnonzero(candidates & (partner >= 0) & (touching > 0)):
+        p = partner[c]
+        if not touching[p] or not SOIL_HEIGHT <= insertion[c, 2] <= floor:
             continue
-        here, there = np.median(points[mine], axis=0), np.median(points[theirs], axis=0)
-        turn = _turn(*(_leaving_azimuth(points, foot, group == r, at) for r, at in ((c, here), (partner[c], there))))
-        out[c] = turn >= HIDDEN_TURN and SOIL_HEIGHT <= here[2] <= floor
+        turn = _turn(_leaving_azimuth(points, foot, group == c, insertion[c]),
+                     _leaving_azimuth(points, foot, group == p, insertion[p]))
+        out[c] = turn >= HIDDEN_TURN
     return out
 
 
 def _leaving_azimuth(points: np.ndarray, foot: np.ndarray, members: np.ndarray, insertion: np.ndarray) -> float:
-    """Azimuth (degrees) in which the ``members`` (K,) of a region leave the stem: the mean offset from their
-    ``foot`` (K, 3) on the axis of those within SAME_LEAF_REACH of its ``insertion`` (3,), m."""
-    near = members & (np.linalg.norm(points - insertion, axis=1) < SAME_LEAF_REACH)
-    at = near if near.any() else members
-    out = (points[at] - foot[at]).mean(axis=0)
+    """Azimuth (degrees) in which the ``members`` (K,) of a region leave the stem: the mean offset from the axis
+    of those within SAME_LEAF_REACH of its ``insertion`` (3,), m (of all of them where none are). ``foot`` is
+    each point's nearest axis point (K, 3), or one axis point (3,) for them all."""
+    at = np.flatnonzero(members)
+    near = at[np.linalg.norm(points[at] - insertion, axis=1) < SAME_LEAF_REACH]
+    at = near if len(near) else at
+    out = points[at].mean(axis=0) - (foot if foot.ndim == 1 else foot[at].mean(axis=0))
     return float(np.degrees(np.arctan2(out[1], out[0])))
 
 
