@@ -126,7 +126,22 @@ def test_demo_prints_true_against_measured():
 
 
 def test_out_onto_a_file_is_a_one_line_error(scene_ply, tmp_path):
+    # Refused before the cloud is measured: nothing is printed or written, the file is left as it was.
     blocker = tmp_path / "taken"
-    blocker.write_text("")
+    blocker.write_text("mine")
     proc = run("traits", scene_ply[0], "--out", blocker, check=False)
-    assert proc.returncode == 1 and proc.stderr.startswith("phenomvs: error:") and "Traceback" not in proc.stderr
+    assert proc.returncode == 1 and proc.stdout == "" and "Traceback" not in proc.stderr
+    assert proc.stderr == f"phenomvs: error: --out {blocker} is a file, not a folder\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["taken"] and blocker.read_text() == "mine"
+
+
+def test_out_that_cannot_be_a_folder_is_checked_before_the_cloud_is_read(tmp_path):
+    # With a cloud that does not exist, the error is still --out's: the path is checked first, the cloud is never
+    # read. A path under a file cannot be a folder either.
+    blocker = tmp_path / "taken"
+    blocker.write_text("mine")
+    for out, why in ((blocker, "is a file"), (blocker / "o", f"is under {blocker}, a file")):
+        proc = run("traits", tmp_path / "missing.ply", "--out", out, check=False)
+        assert proc.returncode == 1 and proc.stdout == ""
+        assert proc.stderr == f"phenomvs: error: --out {out} {why}, not a folder\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["taken"] and blocker.read_text() == "mine"

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from phenomvs.cli.args import parse_up
+from phenomvs.errors import PhenoMVSError
 
 
 def register(commands) -> None:
@@ -26,12 +27,16 @@ def register(commands) -> None:
 
 
 def run_traits(args: argparse.Namespace) -> int:
+    up = parse_up(args.up)
+    if args.out is not None:
+        check_out_folder(args.out)  # before anything is read or measured: a path that cannot be a folder fails at once
+
     from phenomvs.cloud.io import read_cloud
     from phenomvs.pipeline import MeasureOptions, measure_plant
     from phenomvs.pipeline.outputs import write_plant_outputs
     from phenomvs.report import dumps, trait_table
 
-    options = MeasureOptions(up=parse_up(args.up), labels_field=args.labels)
+    options = MeasureOptions(up=up, labels_field=args.labels)
     cloud = read_cloud(args.cloud)
     measurement = measure_plant(cloud, options)
     result = measurement.result
@@ -39,3 +44,13 @@ def run_traits(args: argparse.Namespace) -> int:
         write_plant_outputs(args.out, measurement)
     print(dumps(result) if args.json else trait_table(result))
     return 0
+
+
+def check_out_folder(out: Path) -> None:
+    """Refuse an ``--out`` that cannot be made a folder: an existing file, or a path under one."""
+    for path in (out, *out.parents):
+        if path.exists():
+            if not path.is_dir():
+                where = "is a file" if path == out else f"is under {path}, a file"
+                raise PhenoMVSError(f"--out {out} {where}, not a folder")
+            return
