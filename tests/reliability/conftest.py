@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 from sqlalchemy import func, select
 
+from isolation import database_name
 from phenomvs.store import auth, migrate
 from phenomvs.store.db import make_engine, session_factory, transaction
 from phenomvs.store.settings import ServiceSettings
@@ -47,7 +48,7 @@ def pg_url():
     import psycopg
 
     need_postgres()
-    name = f"phenomvs_rel_{os.getpid()}_{uuid.uuid4().hex[:8]}"
+    name = database_name("phenomvs_rel")
     with psycopg.connect(_admin_conninfo(), autocommit=True) as connection:
         connection.execute(f'CREATE DATABASE "{name}"')
     url = f"postgresql+psycopg://{PG['user']}@{PG['host']}:{PG['port']}/{name}"

@@ -1,8 +1,8 @@
 """Fixtures of the service tests: real databases (SQLite and Postgres) migrated with Alembic, the app on a
 temporary storage directory, an admin key and helpers for users, keys and roles.
 
-Postgres: a fresh database per test session on 127.0.0.1:5432 (user ``root``, trust auth), dropped at
-the end. Where no Postgres answers, its tests are skipped with the reason, unless
+Postgres: a fresh database per test session (per xdist worker: its name carries the worker id, see
+``tests/isolation.py``) on 127.0.0.1:5432 (user ``root``, trust auth), dropped at the end. Where no Postgres answers, its tests are skipped with the reason, unless
 ``PHENOMVS_REQUIRE_SERVICES=1`` (CI), which makes them fail instead.
 """
 
@@ -18,6 +18,7 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import text
 
+from isolation import database_name
 from phenomvs.cloud.io import write_cloud
 from phenomvs.store import auth, migrate
 from phenomvs.store.db import make_engine, session_factory, transaction
@@ -54,10 +55,10 @@ def skip_or_fail_without_postgres() -> None:
 
 
 def create_postgres_database(prefix: str = "phenomvs_test") -> tuple[str, str]:
-    """A fresh empty database: (name, SQLAlchemy URL)."""
+    """A fresh empty database of this worker: (name, SQLAlchemy URL)."""
     import psycopg
 
-    name = f"{prefix}_{os.getpid()}_{uuid.uuid4().hex[:8]}"
+    name = database_name(prefix)
     with psycopg.connect(postgres_admin_conninfo(), autocommit=True) as connection:
         connection.execute(f'CREATE DATABASE "{name}"')
     return name, f"postgresql+psycopg://{PG_USER}@{PG_HOST}:{PG_PORT}/{name}"
@@ -70,21 +71,35 @@ def drop_postgres_database(name: str) -> None:
         connection.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
 
-@pytest.fixture(scope="session", params=["sqlite", "postgres"])
-def migrated_url(request, tmp_path_factory):
-    """A database migrated to head by Alembic, one per backend for the whole session."""
-    if request.param == "sqlite":
-        url = f"sqlite:///{tmp_path_factory.mktemp('db') / 'phenomvs.db'}"
-        migrate.upgrade(url)
-        yield url
-        return
-    skip_or_fail_without_postgres()
-    name, url = create_postgres_database()
-    try:
-        migrate.upgrade(url)
-        yield url
-    finally:
+@pytest.fixture(scope="session")
+def _migrated_databases():
+    """Each backend's database, made and migrated when a test first asks for it, then kept for the session
+    (``{backend: url}``); the Postgres one is dropped at the end."""
+    databases: dict[str, str] = {}
+    made: list[str] = []
+    yield databases, made
+    for name in made:
         drop_postgres_database(name)
+
+
+@pytest.fixture(params=["sqlite", "postgres"])
+def migrated_url(request, _migrated_databases, tmp_path_factory):
+    """A database migrated to head by Alembic, one per backend for the whole session.
+
+    Function-scoped over a session cache rather than a session-scoped parametrized fixture: with the latter
+    pytest sets the database up again each time the backend changes between tests, which under xdist's
+    ``--dist loadfile`` is twice a module (0.4-1 s a migration)."""
+    databases, made = _migrated_databases
+    if request.param not in databases:
+        if request.param == "sqlite":
+            url = f"sqlite:///{tmp_path_factory.mktemp('db') / 'phenomvs.db'}"
+        else:
+            skip_or_fail_without_postgres()
+            name, url = create_postgres_database()
+            made.append(name)
+        migrate.upgrade(url)
+        databases[request.param] = url
+    return databases[request.param]
 
 
 @pytest.fixture(scope="session")

@@ -14,18 +14,18 @@ import socket
 import subprocess
 import sys
 import time
-import uuid
 
 import httpx
 import pytest
 
+from isolation import database_name, redis_url
 from phenomvs.cloud.io import write_cloud
 from phenomvs.synth import make_twin
 
 pytestmark = pytest.mark.slow
 
 POSTGRES = "host=127.0.0.1 port=5432 user=root dbname=postgres"
-REDIS = "redis://127.0.0.1:6379/12"
+REDIS = redis_url("e2e")  # this worker's own Redis database: flushed before and after the module
 
 
 def _free_port() -> int:
@@ -52,7 +52,7 @@ def backend(request):
     import psycopg
     import redis
 
-    name = f"phenomvs_e2e_{uuid.uuid4().hex[:8]}"
+    name = database_name("phenomvs_e2e")
     try:
         redis.Redis.from_url(REDIS, socket_connect_timeout=2).flushdb()
         with psycopg.connect(POSTGRES, autocommit=True, connect_timeout=3) as connection:

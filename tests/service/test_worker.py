@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import time
-import uuid
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
 
@@ -16,6 +15,7 @@ import pytest
 from sqlalchemy import func, select
 
 from conftest import cloud_job
+from isolation import database_name, redis_url
 from phenomvs.store import jobs
 from phenomvs.store.db import make_engine, session_factory, transaction
 from phenomvs.store.models import (
@@ -31,7 +31,7 @@ from phenomvs.store.settings import ServiceSettings
 from phenomvs.synth import make_twin
 
 POSTGRES = "postgresql+psycopg://root@127.0.0.1:5432"
-REDIS = "redis://127.0.0.1:6379/14"
+REDIS = redis_url("worker")  # this worker's own Redis database: flushed before and after each test
 
 
 def _settings(tmp: Path, database_url: str, broker_url: str | None = None) -> ServiceSettings:
@@ -215,7 +215,7 @@ def test_a_bad_cloud_fails_the_job_with_an_actionable_error(tmp_path):
 def _postgres_database() -> str:
     import psycopg
 
-    name = f"phenomvs_worker_{uuid.uuid4().hex[:8]}"
+    name = database_name("phenomvs_worker")
     try:
         with psycopg.connect("host=127.0.0.1 port=5432 user=root dbname=postgres", autocommit=True,
                              connect_timeout=3) as connection:
