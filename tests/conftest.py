@@ -34,3 +34,30 @@ def ring_twin(tmp_path_factory):
     capture = tmp_path_factory.mktemp("ring_twin") / "capture"
     render_capture(twin, capture, CaptureSpec(n_photos=30, width=640, ring_count=2, marker_size=0.08))
     return twin, capture
+
+
+# Under pytest-xdist (``-n 2 --dist loadfile``, see pyproject.toml) each worker takes a whole test module at a
+# time, the next one in collection order, so the modules that cost a minute or more go first: left to the end,
+# one of them keeps one worker busy while the other has nothing left to do. Longest first, from --durations of a
+# whole run (their fixtures and tests together, on the 2-core machine).
+RUN_FIRST = (
+    "tests/service/test_e2e_http.py",
+    "tests/test_reconstruct_twin.py",
+    "tests/test_fruit_photos.py",
+    "tests/test_organs.py",
+    "tests/test_fruit.py",
+    "tests/reliability/test_faults.py",
+    "tests/test_accuracy.py",
+    "tests/test_cli.py",
+    "tests/reliability/test_fuzz.py",
+    "tests/service/test_worker.py",
+    "tests/test_reconstruct_realdata.py",
+    "tests/reliability/test_load.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    if not hasattr(config, "workerinput"):  # not an xdist worker: collection order as it is
+        return
+    rank = {module: index for index, module in enumerate(RUN_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.split("::")[0], len(RUN_FIRST)))  # stable: the rest as collected
