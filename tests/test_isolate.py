@@ -3,7 +3,7 @@
 import numpy as np
 
 from phenomvs.cloud.isolate import IsolationOptions, isolate_plant
-from scenes import POT_RGB, potted_plant
+from scenes import PLANT_RGB, POT_RGB, potted_plant
 
 
 def _scores(mask, labels):
@@ -99,3 +99,27 @@ def test_large_pieces_join_across_a_lost_stem_only_with_the_second_tier():
     assert mask[upper].mean() > 0.99
     assert mask[-len(blob):].mean() == 0.0
     assert mask[: len(points)].mean() > 0.98
+
+
+def test_a_small_green_sheet_beside_the_stem_is_kept_a_floater_or_grey_sheet_is_not():
+    """The canopy hides the lowest leaf: patches of its blade float beside the stem, its petiole lost.
+
+    They are as small as a stereo floater (here 60 points, a fifth of the fewest a piece needs by size), but flat
+    and green; a ball of the same size and colour, or a grey sheet, is dropped.
+    """
+    points, colors, _ = potted_plant(seed=9)
+    rng = np.random.default_rng(9)
+    green_sheet = np.column_stack([rng.uniform(0.015, 0.035, 60), rng.uniform(-0.01, 0.01, 60),
+                                   0.07 + rng.normal(0.0, 0.0005, 60)])
+    green_ball = rng.normal([-0.03, 0.0, 0.08], 0.004, (60, 3))
+    grey_sheet = green_sheet + [-0.02, 0.04, 0.03]
+    cloud = np.vstack([points, green_sheet, green_ball, grey_sheet])
+    rgb = np.vstack([colors, np.tile(PLANT_RGB, (120, 1)), np.tile(POT_RGB, (60, 1))]).astype(np.float32)
+    mask, _ = isolate_plant(cloud, rgb, ground_found=True, ground_rms=0.0005)
+    n = len(points)
+    assert mask[n:n + 60].all()
+    assert not mask[n + 60:].any()
+    # without colours the shape alone decides: the sheets are kept, the ball is not
+    mask, _ = isolate_plant(cloud, None, ground_found=True, ground_rms=0.0005)
+    assert mask[n:n + 60].all() and mask[n + 120:].all()
+    assert not mask[n + 60:n + 120].any()

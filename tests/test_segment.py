@@ -186,6 +186,31 @@ def test_a_low_leaf_hidden_by_the_canopy_is_told_from_a_piece_of_another(azimuth
     assert out.tolist() == [False, False, hidden]
 
 
+def test_a_patch_nearer_the_stem_than_any_leaf_is_a_leaf_whose_petiole_was_lost():
+    from phenomvs.segment.core import _detached_leaves
+    from phenomvs.skeleton.graph import knn_graph
+
+    rng = np.random.default_rng(11)
+
+    def patch(x, y, z, n):  # a flat patch of blade, 2 cm square
+        return np.column_stack([x + rng.uniform(-0.01, 0.01, n), y + rng.uniform(-0.01, 0.01, n),
+                                z + rng.normal(0.0, 0.0003, n)])
+
+    a = np.radians(rng.uniform(0.0, 360.0, 3000))
+    stem = np.column_stack([0.004 * np.cos(a), 0.004 * np.sin(a), rng.uniform(0.0, 0.3, 3000)])
+    leaf = patch(0.06, 0.0, 0.12, 800)          # a leaf joined to the stem (its petiole is not needed here)
+    lost = patch(-0.02, 0.0, 0.07, 60)           # 1 cm from the stem, 6 cm from the leaf: the lowest leaf
+    cut_off = patch(0.06, 0.035, 0.12, 60)      # 1.5 cm beside the leaf's blade: a piece cut off by a hole
+    points = np.vstack([leaf, lost, cut_off])
+    reached = np.r_[np.ones(800, bool), np.zeros(120, bool)]
+    region = np.where(reached, 0, -1)
+    out, new = _detached_leaves(points, stem, knn_graph(points, 8, max_edge="spacing"), reached, region, 1)
+    assert new.tolist() == [True]
+    assert (out[800:860] == 1).all()     # a leaf of its own, numbered after the joined regions
+    assert (out[860:] == 0).all()        # the blade's piece goes back to its leaf
+    assert (out[:800] == 0).all()
+
+
 def test_pca_features_at_some_points_are_theirs_among_all():
     from phenomvs.segment.features import pca_features
 

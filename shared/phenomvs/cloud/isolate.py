@@ -7,10 +7,11 @@ binned into voxels and the voxels joined into connected pieces
 plant's core; other pieces are kept when a chain of small gaps ties them to
 it (a leaf cut off by a hole in the cloud), or, optionally, a chain of wider
 gaps between large pieces ties them (leaves of a reconstructed plant whose thin
-stem the stereo lost), they are not specks (floating
-stereo outliers are small against the plant), and they are not ground furniture
-(a pot rim: low, hollow and ring-shaped around the stem; a low piece that is
-not green, when colours are known). Without a ground there is no scene to
+stem the stereo lost), they are not specks (floating stereo outliers are small
+against the plant, and round; a small piece that is a green sheet is a patch of
+a leaf the canopy hides, whose petiole the stereo lost), and they are not ground
+furniture (a pot rim: low, hollow and ring-shaped around the stem; a low piece
+that is not green, when colours are known). Without a ground there is no scene to
 cut the plant from, and only pieces floating far from the rest are dropped.
 """
 
@@ -29,6 +30,11 @@ from phenomvs.cloud.ground import excess_green
 
 #: Most points the spacing statistics are taken from.
 SPACING_POINTS = 1_000_000
+#: A piece too small to be kept by its size is kept when it holds at least SHEET_POINTS points that lie in a sheet
+#: (their least spread at most SHEET_FLATNESS of the next: leaf pieces 0.2-0.43 on the twins, stereo floaters
+#: 0.8-0.95) and, where colours are known, are green.
+SHEET_POINTS = 20
+SHEET_FLATNESS = 0.5
 
 
 @dataclass(frozen=True)
@@ -168,7 +174,13 @@ def _pieces_to_keep(points, colors, piece_of_point, piece_sizes, ground_found, o
             large = sizes >= options.large_piece_fraction * sizes[core]
             links.append(_links(large, points, piece_of_point, options.large_attach_distance,
                                 thinning=options.attach_distance / 4.0))
-        keep = _joined_to(core, n_pieces, links) & (sizes > 0) & (big_enough | keep)
+        joined = _joined_to(core, n_pieces, links) & (sizes > 0)
+        # The canopy hides the lowest leaf from most cameras: a few patches of its blade are left, its petiole is
+        # lost, and they float beside the stem as pieces as small as a stereo floater, but flat and green.
+        asked = np.flatnonzero(joined & ~big_enough & (sizes >= SHEET_POINTS))
+        sheet = np.zeros(n_pieces, dtype=bool)
+        sheet[asked] = _green_sheets(points, colors, piece_of_point, piece_sizes, asked)
+        keep = joined & (big_enough | keep | sheet)
     else:
         # No ground, no scene to cut the plant from: the cloud is a plant already cut out (an organ
         # cloud of another pipeline, a sparse scan in fragments). Only what floats far off goes.
@@ -224,6 +236,22 @@ def _thin(points: np.ndarray, piece: np.ndarray, voxel: float) -> tuple[np.ndarr
     keys, _ = voxel_keys(points, voxel)
     _, first = np.unique(np.column_stack([keys, piece]), axis=0, return_index=True)
     return points[first], piece[first]
+
+
+def _green_sheets(points, colors, piece_of_point, piece_sizes, pieces: np.ndarray) -> np.ndarray:
+    """Whether each of ``pieces`` (K,) is a green sheet: its points' least spread at most SHEET_FLATNESS of the
+    next (square roots of the covariance's eigenvalues) and, where ``colors`` are known, their median excess
+    green above 0."""
+    out = np.zeros(len(pieces), dtype=bool)
+    if not len(pieces):
+        return out
+    order = np.argsort(piece_of_point, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(piece_sizes)])
+    for i, piece in enumerate(pieces):
+        members = order[starts[piece]:starts[piece + 1]]
+        spread = np.sqrt(np.maximum(np.linalg.eigvalsh(np.cov(points[members].T)), 0.0))
+        out[i] = spread[0] <= SHEET_FLATNESS * spread[1] and (colors is None or not _is_not_green(colors, members))
+    return out
 
 
 def _is_ring(points: np.ndarray) -> bool:

@@ -35,6 +35,9 @@ SPROUT_RISE = 0.01
 #: HIDDEN_TURN degrees or more round from the region it touches most, is the lowest leaf, which the canopy hides.
 HIDDEN_TURN = 90.0
 HIDDEN_RISE = 0.01
+#: Patches of a leaf whose petiole the stereo lost, nearer to the stem than to any other leaf, within this of each
+#: other (m): one leaf.
+LOST_LEAF_GAP = 0.03
 #: Gap in azimuth (degrees) round the stem, or in height (m), that parts two petioles' contacts.
 SPLIT_AZIMUTH = 60.0
 SPLIT_HEIGHT = 0.008
@@ -257,11 +260,13 @@ def _branches(q, graph, stem, axis, radius, vox, options):
     seed_of[seeds] = np.arange(len(seeds))
     reg = np.full(len(rest), -1, dtype=np.int64)
     reg[reach] = cl[seed_of[src[reach]]]
-    # unreachable pieces: by connected component, take the nearest reached point's region
+    # unreachable pieces: a leaf whose petiole was lost is a region of its own, the rest take the nearest
+    # reached point's region
+    detached = np.zeros(nc, dtype=bool)
     if (~reach).any() and reach.any():
-        t = cKDTree(q[rest][reach])
-        _, j = t.query(q[rest][~reach])
-        reg[~reach] = reg[reach][j]
+        reg, lone = _detached_leaves(q[rest], q[stem], sub, reach, reg, nc)
+        detached = np.r_[detached, lone]
+        nc = len(detached)
     elif not reach.any():
         reg[:] = 0
     # merge small regions into the region they share most edges with; but the youngest leaf, unfolding above
@@ -269,6 +274,7 @@ def _branches(q, graph, stem, axis, radius, vox, options):
     top = float(axis[-1, 2])
     size = np.bincount(reg, minlength=nc)
     sprout = _youngest_leaves(reg, q[rest, 2], size, top, options.min_leaf_points)
+    sprout |= detached & (size >= SPROUT_SHARE * options.min_leaf_points)
     g = sub.tocoo()
     # ... and a low leaf that the canopy hides from most cameras may be as small, but it is a leaf of its own
     small = (size > 0) & (size < options.min_leaf_points) & ~sprout
@@ -321,6 +327,48 @@ def _branches(q, graph, stem, axis, radius, vox, options):
         ins[r] = pts_r[np.argmin(pts_r[:, 2])]
     region[rest] = reg
     return region, ins[:, 2], ins
+
+
+def _detached_leaves(points: np.ndarray, stem_points: np.ndarray, graph, reached: np.ndarray, region: np.ndarray,
+                     n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Regions (K,) of the non-stem ``points`` (K, 3) that no path of ``graph`` joins to the stem, and whether
+    each new region (D,), numbered from ``n`` on, is a detached leaf.
+
+    ``reached`` (K,) are the points a path joins to the stem, with their
+    ``region`` (K,; -1 for the others). Where the canopy hides the lowest
+    leaf, its petiole is lost and patches of its blade float beside the
+    stem, nearer to it than to any other leaf (on the twins 0.8-1.4 cm from
+    the stem, 2.1-3.7 cm from the nearest leaf); a patch of a blade cut off
+    by a hole lies beside the rest of its blade. So the pieces of unjoined
+    points nearer to the stem (``stem_points`` (S, 3)) than to a joined
+    point make leaves of their own, those within LOST_LEAF_GAP of each other
+    one leaf, and every other unjoined piece takes the region of the nearest
+    point, joined or in such a leaf.
+    """
+    lone = np.flatnonzero(~reached)
+    _, piece = connected_components(graph[lone][:, lone], directed=False)
+    to_joined, _ = cKDTree(points[reached]).query(points[lone])
+    to_stem = cKDTree(stem_points).query(points[lone])[0] if len(stem_points) else np.full(len(lone), np.inf)
+    nearest_joined = np.full(piece.max() + 1, np.inf)
+    nearest_stem = np.full(piece.max() + 1, np.inf)
+    np.minimum.at(nearest_joined, piece, to_joined)
+    np.minimum.at(nearest_stem, piece, to_stem)
+    own = (nearest_stem < nearest_joined)[piece]
+    out = region.copy()
+    if own.any():
+        at = lone[own]
+        pairs = cKDTree(points[at]).query_pairs(LOST_LEAF_GAP, output_type="ndarray")
+        links = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(at), len(at)))
+        n_new, leaf = connected_components(links, directed=False)
+        out[at] = n + leaf
+    else:
+        n_new = 0
+    placed = np.flatnonzero(out >= 0)
+    rest = lone[~own]
+    if len(rest):
+        _, j = cKDTree(points[placed]).query(points[rest])
+        out[rest] = out[placed[j]]
+    return out, np.ones(n_new, dtype=bool)
 
 
 def _stalks(q: np.ndarray, region: np.ndarray, is_fruit: np.ndarray, asked: np.ndarray, tree: cKDTree) -> np.ndarray:
