@@ -45,7 +45,7 @@ bench: setup
 	$(PY) bench/bench_fruit.py
 	$(PY) bench/bench_api.py
 	$(PY) bench/bench_uploads.py
-	PHENOMVS_LOAD_REPORT=bench/results/load.json $(PY) -m pytest -q -s -p no:cacheprovider tests/reliability/test_load.py
+	PHENOMVS_LOAD_REPORT=bench/results/load.json $(PY) -m pytest -n 0 -q -s -p no:cacheprovider tests/reliability/test_load.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info shared/*.egg-info services/*/*.egg-info
