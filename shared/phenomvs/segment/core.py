@@ -337,12 +337,13 @@ def _detached_leaves(points: np.ndarray, stem_points: np.ndarray, graph, reached
     ``reached`` (K,) are the points a path joins to the stem, with their
     ``region`` (K,; -1 for the others). Where the canopy hides the lowest
     leaf, its petiole is lost and patches of its blade float beside the
-    stem, nearer to it than to any other leaf (on the twins 0.8-1.4 cm from
-    the stem, 2.1-3.7 cm from the nearest leaf); a patch of a blade cut off
+    stem, nearer to it than to any other leaf (on the twins 0.8-4.3 cm from
+    the stem, 2.1-5.1 cm from the nearest leaf); a patch of a blade cut off
     by a hole lies beside the rest of its blade. So the pieces of unjoined
     points nearer to the stem (``stem_points`` (S, 3)) than to a joined
     point make leaves of their own, those within LOST_LEAF_GAP of each other
-    one leaf, and every other unjoined piece takes the region of the nearest
+    one leaf (6/71 of the tests: two patches of its lowest leaf, over 1.5 cm
+    apart), and every other unjoined piece takes the region of the nearest
     point, joined or in such a leaf.
     """
     lone = np.flatnonzero(~reached)
