@@ -204,8 +204,8 @@ def test_a_patch_nearer_the_stem_than_any_leaf_is_a_leaf_whose_petiole_was_lost(
     points = np.vstack([leaf, lost, cut_off])
     reached = np.r_[np.ones(800, bool), np.zeros(120, bool)]
     region = np.where(reached, 0, -1)
-    out, new = _detached_leaves(points, stem, knn_graph(points, 8, max_edge="spacing"), reached, region, 1)
-    assert new.tolist() == [True]
+    out, n_new = _detached_leaves(points, stem, knn_graph(points, 8, max_edge="spacing"), reached, region, 1)
+    assert n_new == 1
     assert (out[800:860] == 1).all()     # a leaf of its own, numbered after the joined regions
     assert (out[860:] == 0).all()        # the blade's piece goes back to its leaf
     assert (out[:800] == 0).all()

@@ -2,8 +2,9 @@
 temporary storage directory, an admin key and helpers for users, keys and roles.
 
 Postgres: a fresh database per test session (per xdist worker: its name carries the worker id, see
-``tests/isolation.py``) on 127.0.0.1:5432 (user ``root``, trust auth), dropped at the end. Where no Postgres answers, its tests are skipped with the reason, unless
-``PHENOMVS_REQUIRE_SERVICES=1`` (CI), which makes them fail instead.
+``tests/isolation.py``) on 127.0.0.1:5432 (user ``root``, trust auth), dropped at the end. Where no Postgres
+answers, its tests are skipped with the reason, unless ``PHENOMVS_REQUIRE_SERVICES=1`` (CI), which makes them
+fail instead.
 """
 
 from __future__ import annotations

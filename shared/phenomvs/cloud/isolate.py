@@ -152,11 +152,9 @@ def _pieces_to_keep(points, colors, piece_of_point, piece_sizes, ground_found, o
         top = np.full(n_pieces, -np.inf)
         np.maximum.at(top, piece_of_point, points[:, 2])
         low = np.flatnonzero((piece_sizes >= 10) & (top < options.rim_height))
-        # Points grouped by piece once, so that each low piece costs its own size, not the cloud's.
-        order = np.argsort(piece_of_point, kind="stable")
-        starts = np.concatenate([[0], np.cumsum(piece_sizes)])
+        members_of = _members_by_piece(piece_of_point, piece_sizes)
         for piece in low:
-            members = order[starts[piece]:starts[piece + 1]]
+            members = members_of(piece)
             furniture[piece] = _is_ring(points[members]) or _is_not_green(colors, members)
     sizes = np.where(furniture, 0, piece_sizes)
     if sizes.max() == 0:  # everything looks like furniture: a tiny plant; trust size alone
@@ -179,7 +177,7 @@ def _pieces_to_keep(points, colors, piece_of_point, piece_sizes, ground_found, o
         # lost, and they float beside the stem as pieces as small as a stereo floater, but flat and green.
         asked = np.flatnonzero(joined & ~big_enough & (sizes >= SHEET_POINTS))
         sheet = np.zeros(n_pieces, dtype=bool)
-        sheet[asked] = _green_sheets(points, colors, piece_of_point, piece_sizes, asked)
+        sheet[asked] = [_is_green_sheet(points, colors, members_of(piece)) for piece in asked]
         keep = joined & (big_enough | keep | sheet)
     else:
         # No ground, no scene to cut the plant from: the cloud is a plant already cut out (an organ
@@ -238,20 +236,20 @@ def _thin(points: np.ndarray, piece: np.ndarray, voxel: float) -> tuple[np.ndarr
     return points[first], piece[first]
 
 
-def _green_sheets(points, colors, piece_of_point, piece_sizes, pieces: np.ndarray) -> np.ndarray:
-    """Whether each of ``pieces`` (K,) is a green sheet: its points' least spread at most SHEET_FLATNESS of the
-    next (square roots of the covariance's eigenvalues) and, where ``colors`` are known, their median excess
-    green above 0."""
-    out = np.zeros(len(pieces), dtype=bool)
-    if not len(pieces):
-        return out
+def _members_by_piece(piece_of_point: np.ndarray, piece_sizes: np.ndarray):
+    """A function from a piece's id to the indices of its points. The points are grouped by piece once, so that
+    each piece asked about costs its own size, not the cloud's."""
     order = np.argsort(piece_of_point, kind="stable")
     starts = np.concatenate([[0], np.cumsum(piece_sizes)])
-    for i, piece in enumerate(pieces):
-        members = order[starts[piece]:starts[piece + 1]]
-        spread = np.sqrt(np.maximum(np.linalg.eigvalsh(np.cov(points[members].T)), 0.0))
-        out[i] = spread[0] <= SHEET_FLATNESS * spread[1] and (colors is None or not _is_not_green(colors, members))
-    return out
+    return lambda piece: order[starts[piece]:starts[piece + 1]]
+
+
+def _is_green_sheet(points: np.ndarray, colors: np.ndarray | None, members: np.ndarray) -> bool:
+    """Whether the ``members`` of a piece lie in a green sheet: their least spread at most SHEET_FLATNESS of the
+    next (square roots of the covariance's eigenvalues) and, where ``colors`` are known, their median excess
+    green not below 0."""
+    spread = np.sqrt(np.maximum(np.linalg.eigvalsh(np.cov(points[members].T)), 0.0))
+    return bool(spread[0] <= SHEET_FLATNESS * spread[1]) and not _is_not_green(colors, members)
 
 
 def _is_ring(points: np.ndarray) -> bool:

@@ -262,11 +262,10 @@ def _branches(q, graph, stem, axis, radius, vox, options):
     reg[reach] = cl[seed_of[src[reach]]]
     # unreachable pieces: a leaf whose petiole was lost is a region of its own, the rest take the nearest
     # reached point's region
-    detached = np.zeros(nc, dtype=bool)
+    n_joined = nc
     if (~reach).any() and reach.any():
-        reg, lone = _detached_leaves(q[rest], q[stem], sub, reach, reg, nc)
-        detached = np.r_[detached, lone]
-        nc = len(detached)
+        reg, n_detached = _detached_leaves(q[rest], q[stem], sub, reach, reg, nc)
+        nc += n_detached
     elif not reach.any():
         reg[:] = 0
     # merge small regions into the region they share most edges with; but the youngest leaf, unfolding above
@@ -274,7 +273,7 @@ def _branches(q, graph, stem, axis, radius, vox, options):
     top = float(axis[-1, 2])
     size = np.bincount(reg, minlength=nc)
     sprout = _youngest_leaves(reg, q[rest, 2], size, top, options.min_leaf_points)
-    sprout |= detached & (size >= SPROUT_SHARE * options.min_leaf_points)
+    sprout |= (np.arange(nc) >= n_joined) & (size >= SPROUT_SHARE * options.min_leaf_points)  # detached leaves
     g = sub.tocoo()
     # ... and a low leaf that the canopy hides from most cameras may be as small, but it is a leaf of its own
     small = (size > 0) & (size < options.min_leaf_points) & ~sprout
@@ -330,9 +329,9 @@ def _branches(q, graph, stem, axis, radius, vox, options):
 
 
 def _detached_leaves(points: np.ndarray, stem_points: np.ndarray, graph, reached: np.ndarray, region: np.ndarray,
-                     n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Regions (K,) of the non-stem ``points`` (K, 3) that no path of ``graph`` joins to the stem, and whether
-    each new region (D,), numbered from ``n`` on, is a detached leaf.
+                     n: int) -> tuple[np.ndarray, int]:
+    """Regions (K,) of the non-stem ``points`` (K, 3) that no path of ``graph`` joins to the stem, and how many
+    new regions, detached leaves numbered from ``n`` on, they make.
 
     ``reached`` (K,) are the points a path joins to the stem, with their
     ``region`` (K,; -1 for the others). Where the canopy hides the lowest
@@ -356,20 +355,19 @@ def _detached_leaves(points: np.ndarray, stem_points: np.ndarray, graph, reached
     np.minimum.at(nearest_stem, piece, to_stem)
     own = (nearest_stem < nearest_joined)[piece]
     out = region.copy()
+    n_new = 0
     if own.any():
         at = lone[own]
         pairs = cKDTree(points[at]).query_pairs(LOST_LEAF_GAP, output_type="ndarray")
         links = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(at), len(at)))
         n_new, leaf = connected_components(links, directed=False)
         out[at] = n + leaf
-    else:
-        n_new = 0
     placed = np.flatnonzero(out >= 0)
     rest = lone[~own]
     if len(rest):
         _, j = cKDTree(points[placed]).query(points[rest])
         out[rest] = out[placed[j]]
-    return out, np.ones(n_new, dtype=bool)
+    return out, int(n_new)
 
 
 def _stalks(q: np.ndarray, region: np.ndarray, is_fruit: np.ndarray, asked: np.ndarray, tree: cKDTree) -> np.ndarray:
