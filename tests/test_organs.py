@@ -31,9 +31,9 @@ SEED = 41
 def _rounding(what: str):
     """A known failure on some machines: the twin's outcome turns on floating-point rounding.
 
-    On the 2026-12-24 machine (AMD EPYC, Zen 2: OpenBLAS picks its Haswell kernels) these twins came out otherwise
-    than on the machines the fixes were made on, at the commits that made them; most of them pass again with
-    ``OPENBLAS_CORETYPE=Sandybridge``. The segmentation is on a knife's edge there (issue 3 is open for it); the
+    On the 2026-12-24 machines (AMD EPYC, Zen 2 and Zen 5) these twins came out otherwise than on the machines
+    the fixes were made on, at the commits that made them (on Zen 2 most of them pass again with
+    ``OPENBLAS_CORETYPE=Sandybridge``). The segmentation is on a knife's edge there (issue 3 is open for it); the
     tests stay, and report XPASS where they pass.
     """
     return pytest.mark.xfail(reason=f"rounding-dependent on some CPUs: {what}", strict=False)
@@ -202,6 +202,7 @@ def test_the_youngest_leaf_standing_on_from_the_stem_tip_is_not_stem(stage, seed
     assert m.result["leaf_number"] == m.result["node_number"] == twin.truth["leaf_number"]
 
 
+@_rounding("17 leaves of 18 on Zen 5, at 468865d too")
 def test_a_leaf_parted_by_the_stem_tube_is_one_leaf():
     # Stage 6, seed 21: the petiole of leaf 14 runs close along the stem, the tube claims a stretch of
     # it, and the leaf reached the stem in three places as three regions that touch one another and
@@ -349,6 +350,7 @@ def test_fruit_resting_on_a_leaf_does_not_make_it_a_truss():
     assert m.result["fruit_count"] >= 1
 
 
+@_rounding("20 leaves of 19 on Zen 5, at 468865d too")
 def test_a_truss_whose_fruits_are_seen_from_one_side_is_not_a_leaf():
     # Stage 6, seed 71: two unripe fruits of a truss are seen from one side only; each is a cap of a sphere
     # fitted within 4 % of its radius, but was taken for a curled leaf, and the truss counted as leaf 10.

@@ -123,6 +123,27 @@ def test_a_path_bent_into_the_youngest_leaf_goes_on_straight():
     np.testing.assert_array_equal(path[: len(below)], below)
 
 
+def test_the_stub_past_a_bend_does_not_swell_into_the_youngest_leaf():
+    from phenomvs.segment.stem import fit_stem
+
+    # A seedling's stem, 2 mm in radius and 7 cm tall, its points all round it; from 6.5 cm up its youngest leaf,
+    # 4 mm wide, rises beside it 20 degrees off towards +x for 3 cm. The path runs up the stem to 6 cm, and from
+    # there straighten_apex has carried it on straight 2.5 cm.
+    rng = np.random.default_rng(3)
+    turn = rng.uniform(0.0, 2 * np.pi, 4000)
+    stem = np.column_stack([0.002 * np.cos(turn), 0.002 * np.sin(turn), rng.uniform(0.0, 0.07, 4000)])
+    along, lean = rng.uniform(0.0, 0.03, 1500), np.radians(20.0)
+    leaf = np.column_stack([0.002 + along * np.sin(lean), rng.uniform(-0.002, 0.002, 1500), 0.065 + along * np.cos(lean)])
+    points = np.vstack([stem, leaf]) + rng.normal(0.0, 0.0003, (5500, 3))
+    path = np.column_stack([np.zeros(43), np.zeros(43), np.linspace(0.0, 0.085, 43)])
+    axis, radius, member = fit_stem(points, path, spacing=0.0008, noise=0.0003, stub_from=0.06)
+    # Capped only slice by slice, the stub swelled to 1.4 x the stem's radius and claimed 10 % of the leaf above
+    # the stem's tip.
+    below = np.median(radius[(axis[:, 2] > 0.02) & (axis[:, 2] < 0.055)])
+    assert radius[axis[:, 2] > 0.06].max() < 1.15 * below
+    assert not member[4000:][points[4000:, 2] > 0.075].any()
+
+
 def test_a_straight_or_gently_curved_path_is_left_as_it_is():
     from phenomvs.segment.stem import straighten_apex
 
@@ -221,3 +242,33 @@ def test_pca_features_at_some_points_are_theirs_among_all():
     for name in ("linearity", "planarity", "scattering", "verticality"):
         np.testing.assert_allclose(at[name], every[name][some])
     assert pca_features(points, 12, at=some[:0])["linearity"].shape == (0,)
+
+
+@pytest.mark.parametrize("spans, joined", [
+    (((-25.0, 25.0), (25.0, 75.0)), True),    # a petiole clasping the stem, parted by the tube 50 degrees round
+    (((-25.0, 25.0), (25.0, 250.0)), False),  # the next leaf up, turned a node's 137.5 degrees
+])
+def test_touching_pieces_inserted_close_together_on_one_side_are_one_leaf(spans, joined):
+    from phenomvs.segment.core import _join_split_leaves
+    from phenomvs.skeleton.graph import knn_graph
+
+    # Two fans of petiole round a vertical stem (axis x = y = 0), from 4 mm to 2 cm out and meeting along one line;
+    # the second rises on round the stem to insert 5 mm higher.
+    rng = np.random.default_rng(7)
+    pieces, group = [], []
+    for k, (start, end) in enumerate(spans):
+        n = int(8 * (end - start))
+        azimuth, out = np.radians(rng.uniform(start, end, n)), rng.uniform(0.004, 0.02, n)
+        height = 0.0575 + 0.0001 * np.degrees(azimuth)
+        pieces.append(np.column_stack([out * np.cos(azimuth), out * np.sin(azimuth), height]))
+        group.append(np.full(n, k))
+    q, region = np.vstack(pieces), np.concatenate(group)
+    graph = knn_graph(q, 8, max_edge="spacing")
+    edges = graph.tocoo()
+    contact = np.sum(region[edges.row] != region[edges.col]) / 2
+    assert 25 <= contact < 0.3 * np.bincount(region).min()  # in contact along a line, not held along the piece
+    middle = np.radians(0.5 * sum(spans[1]))
+    insertion = np.array([[0.004, 0.0, 0.06], [0.004 * np.cos(middle), 0.004 * np.sin(middle), 0.065]])
+    axis = np.column_stack([np.zeros(31), np.zeros(31), np.linspace(0.0, 0.15, 31)])
+    out = _join_split_leaves(q, region, np.ones(len(q), bool), graph, insertion, axis)
+    assert (len(np.unique(out)) == 1) == joined

@@ -49,11 +49,10 @@ SAME_LEAF_CONTACT = 25
 SAME_LEAF_AZIMUTH = 25.0
 SAME_LEAF_REACH = 0.03
 SAME_LEAF_HEIGHT = 0.10
-#: ... or touching by at least CLASP_CONTACT neighbour edges per point of the smaller, leaving the stem within
-#: CLASP_AZIMUTH degrees at most CLASP_HEIGHT m apart: one petiole clasping the stem, parted round it by the tube
-#: (a seedling's: 28-41 degrees apart on the twins; leaves one to four nodes apart turn 52 degrees or more).
-CLASP_CONTACT = 0.3
-CLASP_AZIMUTH = 45.0
+#: ... or touching, leaving the stem within CLASP_AZIMUTH degrees at most CLASP_HEIGHT m apart: one petiole clasping
+#: the stem, parted round it by the tube (a seedling's: 28-52 degrees apart on the twins). Two leaves that close in
+#: height are consecutive, and turn 137.5 degrees (two nodes apart, 85 degrees, are 2.1 cm apart or more).
+CLASP_AZIMUTH = 60.0
 CLASP_HEIGHT = 0.015
 #: ... or touching by at least WRAP_CONTACT neighbour edges per point of the smaller, leaving the stem within
 #: WRAP_AZIMUTH degrees at most WRAP_HEIGHT m apart: a blade that comes back to the stem and touches it again
@@ -85,6 +84,12 @@ STALK_LINEARITY = 0.8
 STALK_NEIGHBOURS = 12
 #: Share of a fruit-bearing region's other points on a stalk that makes it a truss.
 STALK_SHARE = 0.09
+#: A region this share of whose points are on found fruit bears fruit (on the twins: trusses 0.20-0.92; leaves that
+#: fruit rest on 0.01-0.11, and 0.43 where a leaf and the truss touching it made one region).
+FRUIT_SHARE = 0.2
+#: ... and one at least this share fruit is a truss, stalk seen or not: its pedicels are short and hidden by the
+#: fruit, and the fruit not found count among its other points (7/1002 of the sweep: 0.61 fruit, 8.9 % stalk).
+TRUSS_FRUIT_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -197,8 +202,8 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
     if n_reg and is_fruit.any():
         reg_f = np.bincount(region[is_fruit & (region >= 0)], minlength=n_reg)
         reg_n = np.bincount(region[region >= 0], minlength=n_reg)
-        carries = reg_f > 0.25 * reg_n
-        truss[: n_reg] = carries & _stalks(q, region, is_fruit, carries, tree)
+        carries = reg_f >= FRUIT_SHARE * reg_n
+        truss[: n_reg] = carries & (_stalks(q, region, is_fruit, carries, tree) | (reg_f >= TRUSS_FRUIT_SHARE * reg_n))
     leafy = (region >= 0) & ~truss[np.maximum(region, 0)] & ~is_fruit
     floating = _floaters(q, region, np.unique(region[leafy]), options)
     soil = _soil(q, qc, region, np.unique(region[leafy]))
@@ -374,12 +379,13 @@ def _stalks(q: np.ndarray, region: np.ndarray, is_fruit: np.ndarray, asked: np.n
     """Whether each region's points beside its fruit hold a stalk (R,): a STALK_SHARE of them locally linear;
     found for the regions ``asked`` (R,) about, False for the others.
 
-    A truss is a peduncle with fruit on pedicels; a quarter of fruit among a
-    region's points is not enough to call it one, since the fruit of a truss
-    hanging over a leaf rests on the blade and the split by insertion can give
-    it to the leaf's region. Blades are sheets: on the twins the other points
-    of leaves carrying fruit were 5-7 % linear, those of trusses 11-82 % (less
-    where fruit went unfound and counts among them).
+    A truss is a peduncle with fruit on pedicels; a fifth of fruit among a
+    region's points (FRUIT_SHARE) is not enough to call it one, since the
+    fruit of a truss hanging over a leaf rests on the blade and the split by
+    insertion can give it to the leaf's region. Blades are sheets: on the
+    twins the other points of leaves carrying fruit were 3-7 % linear, those
+    of trusses 7-82 % (less where fruit went unfound and counts among them;
+    half fruit or more is a truss without this test, TRUSS_FRUIT_SHARE).
     """
     n = len(asked)
     plain = np.flatnonzero((region >= 0) & ~is_fruit & asked[np.maximum(region, 0)])
@@ -417,12 +423,12 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     reaches farther (the lowest leaves: 10 cm and more).
 
     A seedling's petiole clasps its short stem, and the tube parts it round
-    the stem into two pieces that insert at one height and hold each other
-    along much of the smaller one (CLASP_CONTACT edges a point); their
-    azimuths, taken next to the stem, differ by up to 41 degrees on the
-    twins. Pieces like these within CLASP_AZIMUTH degrees and CLASP_HEIGHT of
-    height are one leaf: two leaves that close in height are at most a few
-    nodes apart and turn 52 degrees or more.
+    the stem into two pieces that insert at one height and touch; their
+    azimuths, taken next to the stem, differ by up to 52 degrees on the
+    twins, and where the tube took most of the petiole they touch along a
+    line only (0.24 edges a point of the smaller at 1/1006). Touching pieces
+    within CLASP_AZIMUTH degrees and CLASP_HEIGHT of height are one leaf: two
+    leaves that close in height are consecutive and turn 137.5 degrees.
 
     A blade can also come back to the stem and touch it again, up to 12 cm
     from its insertion and 47 degrees round from it: two regions again, one
@@ -464,8 +470,6 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     piece = (reach[stub] <= PIECE_REACH) & (size[stub] <= PIECE_SHARE * size[whole])
     held = piece & (contact >= PIECE_CONTACT * size[stub])
     touching = contact >= SAME_LEAF_CONTACT
-    # the pieces of a petiole clasping the stem, parted round it by the tube
-    clasped = touching & (contact >= CLASP_CONTACT * size[stub])
     # a blade that touches the stem again, held by the rest of it along a cut across the blade
     wrapped = touching & (contact >= WRAP_CONTACT * size[stub])
     # a stretch of petiole cut off by the tube above and below, touching no other leafy point
@@ -474,7 +478,7 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     if not cand.any():
         return region
     r1, r2 = r1[cand], r2[cand]
-    touching, held, clasped, wrapped, cut = (rule[cand] for rule in (touching, held, clasped, wrapped, cut))
+    touching, held, wrapped, cut = (rule[cand] for rule in (touching, held, wrapped, cut))
     _, foot = cKDTree(axis).query(insertion)
     azimuth = np.full(n, np.nan)
     for r in np.unique(np.r_[r1, r2]):
@@ -482,7 +486,7 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     turn = _turn(azimuth[r1], azimuth[r2])
     rise = np.abs(insertion[r1, 2] - insertion[r2, 2])
     same = ((touching & (turn <= SAME_LEAF_AZIMUTH) | held & (turn < PIECE_TURN)) & (rise <= SAME_LEAF_HEIGHT)
-            | clasped & (turn <= CLASP_AZIMUTH) & (rise <= CLASP_HEIGHT)
+            | touching & (turn <= CLASP_AZIMUTH) & (rise <= CLASP_HEIGHT)
             | wrapped & (turn <= WRAP_AZIMUTH) & (rise <= WRAP_HEIGHT)
             | cut & (turn <= SAME_LEAF_AZIMUTH) & (rise <= CLASP_HEIGHT))
     if not same.any():

@@ -205,17 +205,23 @@ LEAF_REACH = 0.03
 
 def no_upward_swelling(radius: np.ndarray, window: int, start: int = 1, factor: float = SWELL_FACTOR) -> np.ndarray:
     """Radii (Q,) along the axis, base first, from slice ``start`` up each capped at ``factor`` x the median
-    of the ``window`` slices below it.
+    of the ``window`` slices below it, and at the radius of the slice below ``start``.
 
     The stub that :func:`straighten_apex` carries on past a bend is the
-    stem's course, not a path through points: it runs beside the top leaves,
-    and where it passes close to a blade the slice's radius would take in the
-    blade, and grow with every iteration of the fit. A stem does not thicken
-    upward.
+    stem's course, not a path through points: it runs beside the youngest
+    leaf, which rises 12-40 degrees off within millimetres of it, and the
+    slice's radius would take in the leaf and grow with every iteration of
+    the fit. Capped slice by slice only, it still grew by the cap's factor
+    compounded (on the twins' seedlings from 2.2 to 3.7 mm, at 2/2003 from
+    3.4 to 5.1 mm) and the tube swallowed the leaf's base: the leaf's node
+    came out up to 1.1 cm high, or the leaf was lost to the stem. A stem
+    does not thicken towards its tip.
     """
     out = np.asarray(radius, dtype=np.float64).copy()
-    for j in range(max(start, 1), len(out)):
+    start = max(start, 1)
+    for j in range(start, len(out)):
         out[j] = min(out[j], factor * float(np.median(out[max(0, j - window) : j])))
+    out[start:] = np.minimum(out[start:], out[start - 1])
     return out
 
 
