@@ -51,7 +51,7 @@ SAME_LEAF_REACH = 0.03
 SAME_LEAF_HEIGHT = 0.10
 #: ... or touching, leaving the stem within CLASP_AZIMUTH degrees at most CLASP_HEIGHT m apart: one petiole clasping
 #: the stem, parted round it by the tube (a seedling's: 28-52 degrees apart on the twins). Two leaves that close in
-#: height are consecutive, and turn 137.5 degrees (two nodes apart, 85 degrees, are 2.1 cm apart or more).
+#: height are consecutive, and turn 137.5 degrees (two nodes apart, 85 degrees, are 2.1 cm apart or more on the twins).
 CLASP_AZIMUTH = 60.0
 CLASP_HEIGHT = 0.015
 #: ... or touching by at least WRAP_CONTACT neighbour edges per point of the smaller, leaving the stem within
