@@ -203,7 +203,8 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
         reg_f = np.bincount(region[is_fruit & (region >= 0)], minlength=n_reg)
         reg_n = np.bincount(region[region >= 0], minlength=n_reg)
         carries = reg_f >= FRUIT_SHARE * reg_n
-        truss[: n_reg] = carries & (_stalks(q, region, is_fruit, carries, tree) | (reg_f >= TRUSS_FRUIT_SHARE * reg_n))
+        half_fruit = carries & (reg_f >= TRUSS_FRUIT_SHARE * reg_n)  # a truss without the stalk test
+        truss[: n_reg] = half_fruit | _stalks(q, region, is_fruit, carries & ~half_fruit, tree)
     leafy = (region >= 0) & ~truss[np.maximum(region, 0)] & ~is_fruit
     floating = _floaters(q, region, np.unique(region[leafy]), options)
     soil = _soil(q, qc, region, np.unique(region[leafy]))
