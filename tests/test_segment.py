@@ -272,3 +272,38 @@ def test_touching_pieces_inserted_close_together_on_one_side_are_one_leaf(spans,
     axis = np.column_stack([np.zeros(31), np.zeros(31), np.linspace(0.0, 0.15, 31)])
     out = _join_split_leaves(q, region, np.ones(len(q), bool), graph, insertion, axis)
     assert (len(np.unique(out)) == 1) == joined
+
+
+def _chain(start: int, n: int) -> list[tuple[int, int]]:
+    """Edges joining nodes start, start + 1, ..., start + n - 1 one after the other."""
+    return [(start + i, start + i + 1) for i in range(n - 1)]
+
+
+def test_the_stem_walk_is_not_led_into_a_leaf_by_the_junction_leaning_towards_it():
+    from phenomvs.segment.stem import walk_from_stem_foot
+    from phenomvs.skeleton import Skeleton
+
+    # The level-set skeleton of a seedling (1/1000 of the sweep, cm): the stem rises straight, but the level sets
+    # that hold the lowest leaf's petiole too pull the last nodes below the junction, and the junction, 5.7 mm
+    # towards that leaf. From the junction the leaf (4.8 cm of skeleton) goes off 50 degrees from the vertical; the
+    # stem, which carries the next leaf and the rest of the plant (8.7 cm), goes on up from a little behind it.
+    stem_below = [(0.0, 0.0, z) for z in np.arange(0.2, 4.0, 0.35)] + [
+        (0.01, 0.05, 4.13), (0.02, 0.07, 4.49), (0.11, 0.07, 4.84), (0.18, 0.08, 5.17), (0.57, 0.04, 5.39)]
+    leaf = [(1.09, 0.01, 5.4), (1.28, 0.68, 5.6), (1.68, 0.02, 6.22), (1.92, 0.04, 6.46), (2.2, 0.05, 6.7),
+            (2.43, 0.04, 6.92), (2.78, -0.06, 7.17), (3.0, -0.05, 7.27), (3.4, -0.05, 7.35), (3.8, -0.05, 7.4)]
+    stem_above = [(-0.01, 0.13, 5.92), (-0.02, 0.18, 6.29), (-0.09, 0.26, 6.62)] + [
+        (-0.1, 0.3, z) for z in np.arange(6.95, 11.0, 0.33)]
+    next_leaf = [(-0.58, 0.72, 6.81), (-0.74, 0.88, 6.9), (-0.91, 1.03, 7.0), (-1.25, 1.27, 7.53),
+                 (-1.41, 1.37, 7.65), (-1.8, 1.6, 7.8), (-2.2, 1.8, 7.9)]
+    junction = len(stem_below) - 1
+    first_leaf, first_above = len(stem_below), len(stem_below) + len(leaf)
+    first_next = first_above + len(stem_above)
+    edges = (_chain(0, len(stem_below)) + [(junction, first_leaf)] + _chain(first_leaf, len(leaf))
+             + [(junction, first_above)] + _chain(first_above, len(stem_above))
+             + [(first_above + 2, first_next)] + _chain(first_next, len(next_leaf)))
+    nodes = 0.01 * np.array(stem_below + leaf + stem_above + next_leaf)
+    walk = walk_from_stem_foot(Skeleton(nodes=nodes, edges=np.array(edges)), root=0)
+    # Seen from the junction, the stem's way up turns back against the lean, and the leaf looked the straighter.
+    assert not np.isin(walk, np.arange(first_leaf, first_above)).any()
+    np.testing.assert_allclose(nodes[walk[-1]], nodes[first_next - 1])
+

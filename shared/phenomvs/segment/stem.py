@@ -115,7 +115,30 @@ def straighten_apex(path: np.ndarray) -> tuple[np.ndarray, float]:
     return np.vstack([path[vertex_arc < arc[k]], dense[k], stub]), float(arc[k])
 
 
+#: At a junction, a branch this many times as heavy as any other carries the rest of the stem (on the twins'
+#: seedlings 1.8-2.7 x at the lowest leaf; near the apex the stem's stub and youngest leaf are often the lighter).
+OUTWEIGH = 1.5
+#: The walk's last nodes below a junction that the joining petiole pulls aside (level sets), not the stem's way.
+SETTLE = 2
+
+
 def _heaviest_walk(sk: Skeleton, root: int, share: float = 0.35, look: int = 4) -> np.ndarray:
+    """Node indices (P,) of the walk up ``sk`` from ``root``: at every junction the child carrying the most
+    skeleton length above it, or, among children within ``share`` of the heaviest, the one whose first ``look``
+    nodes go on most nearly the way the stem went.
+
+    The way the stem went is the walk's last ``look`` nodes. But the level
+    sets that hold a petiole's base as well as the stem have their centroid
+    pulled towards the petiole: the walk's last nodes below a junction lean
+    into the leaf (on the twins' seedlings the junction by 3-6 mm), and seen
+    along that lean the leaf looks the straighter way on (the walk climbed
+    the lowest leaf, and the plant above it was lost). So a child OUTWEIGH
+    times as heavy as any other, which carries the stem's higher leaves, is
+    taken when it is the straighter seen along the way the stem went SETTLE
+    nodes further down, below the lean. Near the apex the stem's stub and
+    youngest leaf are no heavier than the next leaf, and the walk keeps its
+    way as seen at the junction (:func:`straighten_apex` then ends it).
+    """
     adj = sk.adjacency()
     order, pred = breadth_first_order(adj, root, directed=False, return_predecessors=True)
     length = np.zeros(sk.n_nodes)
@@ -128,30 +151,36 @@ def _heaviest_walk(sk: Skeleton, root: int, share: float = 0.35, look: int = 4) 
     children: list[list[int]] = [[] for _ in range(sk.n_nodes)]
     for v in order[1:]:
         children[pred[v]].append(int(v))
+
+    def ahead(c: int, path: list[int], settle: int) -> float:
+        """How nearly child ``c`` of the walk's last node goes on the way the stem went ``settle`` nodes down."""
+        below = path[max(0, len(path) - 1 - settle)]
+        back = sk.nodes[below] - sk.nodes[path[max(0, len(path) - 1 - settle - look)]]
+        back = back / (np.linalg.norm(back) + 1e-12) + np.array([0.0, 0.0, 1.0])
+        back /= np.linalg.norm(back)
+        # Direction of the branch's own first stretch: stop at its next junction, where
+        # following the heavier child could already turn into the next leaf up.
+        v, n = c, 0
+        while len(children[v]) == 1 and n < look:
+            v = children[v][0]
+            n += 1
+        d = sk.nodes[v] - sk.nodes[path[-1]]
+        return float(d @ back / (np.linalg.norm(d) + 1e-12))
+
     path = [int(root)]
     while children[path[-1]]:
         kids = children[path[-1]]
         heavy = max(weight[c] for c in kids)
         cands = [c for c in kids if weight[c] >= share * heavy]
-        if len(cands) > 1:
-            # Comparable branches (near the apex): keep going the way the stem went.
-            back = sk.nodes[path[-1]] - sk.nodes[path[max(0, len(path) - 1 - look)]]
-            back = back / (np.linalg.norm(back) + 1e-12) + np.array([0.0, 0.0, 1.0])
-            back /= np.linalg.norm(back)
-
-            def ahead(c: int) -> float:
-                # Direction of the branch's own first stretch: stop at its next junction, where
-                # following the heavier child could already turn into the next leaf up.
-                v, n = c, 0
-                while len(children[v]) == 1 and n < look:
-                    v = children[v][0]
-                    n += 1
-                d = sk.nodes[v] - sk.nodes[path[-1]]
-                return float(d @ back / (np.linalg.norm(d) + 1e-12))
-
-            path.append(max(cands, key=ahead))
-        else:
+        if len(cands) == 1:
             path.append(cands[0])
+            continue
+        heaviest = max(cands, key=lambda c: weight[c])
+        carries = all(weight[heaviest] >= OUTWEIGH * weight[c] for c in cands if c != heaviest)
+        if carries and max(cands, key=lambda c: ahead(c, path, SETTLE)) == heaviest:
+            path.append(heaviest)
+        else:  # comparable branches (near the apex): keep going the way the stem went
+            path.append(max(cands, key=lambda c: ahead(c, path, 0)))
     return np.asarray(path, dtype=np.int64)
 
 
