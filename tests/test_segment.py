@@ -307,3 +307,29 @@ def test_the_stem_walk_is_not_led_into_a_leaf_by_the_junction_leaning_towards_it
     assert not np.isin(walk, np.arange(first_leaf, first_above)).any()
     np.testing.assert_allclose(nodes[walk[-1]], nodes[first_next - 1])
 
+
+def _sphere_points(centre, radius: float, n: int, rng) -> np.ndarray:
+    u = rng.normal(size=(n, 3))
+    return np.asarray(centre) + radius * u / np.linalg.norm(u, axis=1, keepdims=True) + rng.normal(0.0, 5e-4, (n, 3))
+
+
+@pytest.mark.parametrize("centres", [
+    [(0.0, 0.0, 0.5)],
+    [(0.0, 0.0, 0.5), (0.05, 0.0, 0.5)],
+    [(0.0, 0.0, 0.5), (0.049, 0.0, 0.5), (0.0245, 0.042, 0.49)],
+], ids=["one", "two touching", "three touching"])
+def test_touching_ripe_fruits_are_found_one_by_one(centres):
+    from scipy.spatial import cKDTree
+
+    from phenomvs.segment.core import _fruits
+
+    # Ripe fruits 5 cm across, touching in a truss, seen all round: one candidate blob that no sphere fits.
+    rng = np.random.default_rng(1)
+    q = np.vstack([_sphere_points(c, 0.025, 500, rng) for c in centres])
+    red = np.tile([0.8, 0.15, 0.1], (len(q), 1))
+    fruit = _fruits(q, red, np.zeros(len(q), bool), cKDTree(q), 0.0035, SegmentOptions())
+    assert fruit.max() == len(centres)  # a fruit halved is not two
+    for k in range(len(centres)):  # each sphere's points are one fruit's
+        own = fruit[500 * k : 500 * (k + 1)]
+        assert np.mean(own == np.bincount(own).argmax()) > 0.95
+

@@ -90,6 +90,9 @@ FRUIT_SHARE = 0.2
 #: ... and one at least this share fruit is a truss, stalk seen or not: its pedicels are short and hidden by the
 #: fruit, and the fruit not found count among its other points (7/1002 of the sweep: 0.61 fruit, 8.9 % stalk).
 TRUSS_FRUIT_SHARE = 0.5
+#: A red candidate blob that no sphere fits is halved this many times over, at most, to find the fruits it holds
+#: (:func:`_fruits_in_blob`).
+FRUIT_SPLITS = 2
 
 
 @dataclass(frozen=True)
@@ -146,7 +149,7 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
        non-stem points); an insertion is a cluster of points touching the
        tube. Leaves are numbered by insertion height.
     4. Fruit: compact round blobs (sphere fit, diameter in ``fruit_diameter``),
-       redness as a supporting hint; a branch that carries fruit on a stalk is a truss,
+       redness as a supporting hint, touching ripe fruits one by one; a branch that carries fruit on a stalk is a truss,
        its non-fruit points are PEDUNCLE (or STEM, see ``keep_peduncle``).
        A small fuzzy ball left over (an MVS floater touching the plant) is
        BACKGROUND, not a leaf.
@@ -830,7 +833,7 @@ def _fruits(q, qc, stem, tree, vox, options) -> np.ndarray:
     """Fruit id (M,) per analysed point (0 none), numbered bottom-up."""
     m = len(q)
     out = np.zeros(m, dtype=np.int32)
-    dmin, dmax = options.fruit_diameter
+    dmin = options.fruit_diameter[0]
     k = int(np.clip((0.5 * dmin / vox) ** 2 * 3, 16, 60))
     f = pca_features(q, k, tree)
     col = colour_features(qc if options.use_colour else None, m)
@@ -845,29 +848,7 @@ def _fruits(q, qc, stem, tree, vox, options) -> np.ndarray:
         mem = idx[cl == c]
         if len(mem) < 10:
             continue
-        ext = np.ptp(q[mem], axis=0).max()
-        if ext < 0.6 * dmin or ext > 1.3 * dmax:
-            continue
-        # Refit without the worst points: the pedicel and a few stray points bend a small fruit's fit.
-        centre, r, rms = sphere_fit(q[mem])
-        resid = np.abs(np.linalg.norm(q[mem] - centre, axis=1) - r)
-        inl = resid <= max(2.5 * float(np.median(resid)), 2.0 * options.noise)
-        if inl.mean() < 0.8 or inl.sum() < 10:
-            continue
-        mem = mem[inl]
-        centre, r, rms = sphere_fit(q[mem])
-        if not (0.5 * dmin <= r <= 0.5 * dmax) or rms > options.fruit_rms * r:
-            continue
-        # A fruit is seen from all round: its points' directions from the centre cancel out;
-        # a curled leaf is a cap (mean direction long). Red colour relaxes the test, and so does a close fit:
-        # a fruit in a truss, seen from one side, is a cap too, but of a sphere (on the twins within 3-4 % of
-        # its radius), and no leaf curls that round.
-        u = (q[mem] - centre) / max(r, 1e-9)
-        spread = float(np.linalg.norm(u.mean(axis=0)))
-        red = float(np.median(col["redness"][mem])) > 0.55
-        if spread > (0.6 if red or rms < FRUIT_CAP_RMS * r else 0.35):
-            continue
-        found.append((centre, r))
+        found.extend(_fruits_in_blob(q, mem, col, options))
     if not found:
         return out
     found.sort(key=lambda cr: cr[0][2])
@@ -878,3 +859,73 @@ def _fruits(q, qc, stem, tree, vox, options) -> np.ndarray:
         out[on] = i
         best[on] = d[on]
     return out
+
+
+def _fruits_in_blob(q: np.ndarray, mem: np.ndarray, col: dict, options: SegmentOptions) -> list[tuple[np.ndarray, float]]:
+    """(centre (3,), radius m) of each fruit that the candidate blob ``q[mem]`` is or holds.
+
+    Touching fruits make one blob that no sphere fits (on the twins' trusses
+    two and three ripe fruits in a row, which left the truss a leaf). A red
+    blob is fruit: it is halved (:func:`_halves`), up to FRUIT_SPLITS times
+    over, until its parts are fruits. A green one may be a curled leaf and is
+    taken whole or not at all. A fruit that failed the test whole for another
+    reason halves into two caps of one sphere, which count once.
+    """
+    red = float(np.median(col["redness"][mem])) > 0.55
+    fruits: list[tuple[np.ndarray, float]] = []
+    parts = [mem]
+    for _ in range(1 + (FRUIT_SPLITS if red else 0)):
+        unfit = []
+        for part in parts:
+            fruit = _fruit_sphere(q, part, col, options)
+            if fruit is None:
+                unfit.append(part)
+            elif all(np.linalg.norm(fruit[0] - c) > 0.5 * max(fruit[1], r) for c, r in fruits):
+                fruits.append(fruit)  # touching fruits' centres lie r1 + r2 apart
+        parts = [half for part in unfit if len(part) >= 20 for half in _halves(q, part)]
+    return fruits
+
+
+def _fruit_sphere(q: np.ndarray, mem: np.ndarray, col: dict, options: SegmentOptions) -> tuple[np.ndarray, float] | None:
+    """Centre (3,) and radius (m) of the fruit that the candidate points ``q[mem]`` are, or None if they are none."""
+    dmin, dmax = options.fruit_diameter
+    ext = np.ptp(q[mem], axis=0).max()
+    if ext < 0.6 * dmin or ext > 1.3 * dmax:
+        return None
+    # Refit without the worst points: the pedicel and a few stray points bend a small fruit's fit.
+    centre, r, rms = sphere_fit(q[mem])
+    resid = np.abs(np.linalg.norm(q[mem] - centre, axis=1) - r)
+    inl = resid <= max(2.5 * float(np.median(resid)), 2.0 * options.noise)
+    if inl.mean() < 0.8 or inl.sum() < 10:
+        return None
+    mem = mem[inl]
+    centre, r, rms = sphere_fit(q[mem])
+    if not (0.5 * dmin <= r <= 0.5 * dmax) or rms > options.fruit_rms * r:
+        return None
+    # A fruit is seen from all round: its points' directions from the centre cancel out;
+    # a curled leaf is a cap (mean direction long). Red colour relaxes the test, and so does a close fit:
+    # a fruit in a truss, seen from one side, is a cap too, but of a sphere (on the twins within 3-4 % of
+    # its radius), and no leaf curls that round.
+    u = (q[mem] - centre) / max(r, 1e-9)
+    spread = float(np.linalg.norm(u.mean(axis=0)))
+    red = float(np.median(col["redness"][mem])) > 0.55
+    if spread > (0.6 if red or rms < FRUIT_CAP_RMS * r else 0.35):
+        return None
+    return centre, r
+
+
+def _halves(q: np.ndarray, mem: np.ndarray, iterations: int = 10) -> list[np.ndarray]:
+    """``mem`` (indices into ``q``) in two by 2-means, started across the points' longest axis."""
+    pts = q[mem]
+    centre = pts.mean(axis=0)
+    _, _, vt = np.linalg.svd(pts - centre, full_matrices=False)
+    side = (pts - centre) @ vt[0] > 0
+    for _ in range(iterations):
+        if side.all() or not side.any():
+            return []
+        a, b = pts[side].mean(axis=0), pts[~side].mean(axis=0)
+        new = np.linalg.norm(pts - a, axis=1) < np.linalg.norm(pts - b, axis=1)
+        if (new == side).all():
+            break
+        side = new
+    return [mem[side], mem[~side]] if side.any() and not side.all() else []
