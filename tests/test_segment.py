@@ -333,3 +333,22 @@ def test_touching_ripe_fruits_are_found_one_by_one(centres):
         own = fruit[500 * k : 500 * (k + 1)]
         assert np.mean(own == np.bincount(own).argmax()) > 0.95
 
+
+def test_a_floater_joined_to_the_stem_foot_is_no_leaf_but_a_low_leaf_piece_is():
+    from phenomvs.segment.core import _floaters
+
+    # At a seedling's foot (1/2005 of the sweep at 190,000 points): an MVS floater's blob, 3-7 mm in spread, and 20
+    # points of the stem's surface below and above it that the tube left out, one region drawn out along the stem
+    # (no ball); and a piece of leaf blade as low, 2 x 1 cm, as thick as its noise.
+    rng = np.random.default_rng(11)
+    blob = rng.normal([0.006, 0.0, 0.02], [0.0035, 0.004, 0.007], (40, 3))
+    turn, rise = rng.uniform(-0.5, 0.5, 20), rng.uniform(0.004, 0.05, 20)
+    foot = np.column_stack([0.0022 * np.cos(turn), 0.0022 * np.sin(turn), rise])
+    blade = np.column_stack([rng.uniform(0.01, 0.03, 60), rng.uniform(-0.005, 0.005, 60),
+                             0.02 + rng.normal(0.0, 0.001, 60)])
+    q = np.vstack([blob, foot, blade])
+    region = np.r_[np.zeros(60, int), np.ones(60, int)]
+    ev = np.linalg.eigvalsh(np.cov(q[:60].T))
+    assert ev[0] < 0.2 * ev[2]  # no ball: the floater rule of old missed it
+    floating = _floaters(q, region, np.array([0, 1]), 0.0006, SegmentOptions())
+    assert floating.tolist() == [0]

@@ -20,6 +20,9 @@ from phenomvs.skeleton.graph import knn_graph
 FLOATER_ISOTROPY = 0.2
 #: ... and smaller than this (m, standard deviation along its longest direction): a floater.
 FLOATER_SIZE = 0.012
+#: ... or, nine tenths below SOIL_HEIGHT, one thicker (m, standard deviation across its flattest direction) than
+#: this many times the surface noise or one voxel: a floater joined to a few points of the stem's foot.
+FLOATER_THICKNESS = 2.5
 #: A leafy region smaller than this in every direction (m) is a fragment of a leaf, not a leaf.
 FRAGMENT_SIZE = 0.01
 #: A leafy region nine tenths below this height (m) and not green is soil or pot joined to the stem's base
@@ -209,7 +212,7 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
         half_fruit = carries & (reg_f >= TRUSS_FRUIT_SHARE * reg_n)  # a truss without the stalk test
         truss[: n_reg] = half_fruit | _stalks(q, region, is_fruit, carries & ~half_fruit, tree)
     leafy = (region >= 0) & ~truss[np.maximum(region, 0)] & ~is_fruit
-    floating = _floaters(q, region, np.unique(region[leafy]), options)
+    floating = _floaters(q, region, np.unique(region[leafy]), vox, options)
     soil = _soil(q, qc, region, np.unique(region[leafy]))
     noise = leafy & (np.isin(region, np.r_[floating, soil]) | _soil_pieces(q, qc, leafy, graph, options.min_leaf_points))
     label[noise] = int(Organ.BACKGROUND)
@@ -774,12 +777,17 @@ def _join_fragments(q: np.ndarray, region: np.ndarray, leafy: np.ndarray) -> np.
     return out
 
 
-def _floaters(q: np.ndarray, region: np.ndarray, candidates: np.ndarray, options: SegmentOptions) -> np.ndarray:
+def _floaters(q: np.ndarray, region: np.ndarray, candidates: np.ndarray, vox: float, options: SegmentOptions) -> np.ndarray:
     """Regions (ids among ``candidates``) that are floating reconstruction noise, not organs.
 
     An MVS floater is a small fuzzy ball: its points spread about as much in
     every direction. A leaf, however young, is a sheet with a stalk: its
-    least spread (surface noise) is a small fraction of its largest.
+    least spread (surface noise) is a small fraction of its largest. At the
+    stem's foot a floater joined to a few of the stem's own points, which the
+    tube left out, is drawn out along the stem and no ball, but it is thick
+    (on the twins' seedlings 3.0-3.7 mm across its flattest direction, where a
+    leaf's or petiole's piece is its noise and the voxel thick): taken for a
+    leaf, it put a node at 1.3 cm, under the lowest leaf's at 4-5 cm.
     """
     out = []
     for r in candidates:
@@ -787,7 +795,9 @@ def _floaters(q: np.ndarray, region: np.ndarray, candidates: np.ndarray, options
         if len(pts) > 8 * options.min_leaf_points or len(pts) < 4:
             continue
         ev = np.linalg.eigvalsh(np.cov(pts.T))
-        if ev[0] > FLOATER_ISOTROPY * ev[2] and np.sqrt(ev[2]) < FLOATER_SIZE:
+        ball = ev[0] > FLOATER_ISOTROPY * ev[2] and np.sqrt(ev[2]) < FLOATER_SIZE
+        low = np.percentile(pts[:, 2], 90) < SOIL_HEIGHT
+        if ball or (low and np.sqrt(ev[0]) > FLOATER_THICKNESS * max(options.noise, vox)):
             out.append(int(r))
     return np.asarray(out, dtype=np.int64)
 
