@@ -335,7 +335,7 @@ def test_touching_ripe_fruits_are_found_one_by_one(centres):
 
 
 def test_a_floater_joined_to_the_stem_foot_is_no_leaf_but_a_low_leaf_piece_is():
-    from phenomvs.segment.core import _floaters
+    from phenomvs.segment.core import FLOATER_ISOTROPY, _floaters
 
     # At a seedling's foot (1/2005 of the sweep at 190,000 points): an MVS floater's blob, 3-7 mm in spread, and 20
     # points of the stem's surface below and above it that the tube left out, one region drawn out along the stem
@@ -349,6 +349,6 @@ def test_a_floater_joined_to_the_stem_foot_is_no_leaf_but_a_low_leaf_piece_is():
     q = np.vstack([blob, foot, blade])
     region = np.r_[np.zeros(60, int), np.ones(60, int)]
     ev = np.linalg.eigvalsh(np.cov(q[:60].T))
-    assert ev[0] < 0.2 * ev[2]  # no ball: the floater rule of old missed it
+    assert ev[0] < FLOATER_ISOTROPY * ev[2]  # no ball: the floater rule of old missed it
     floating = _floaters(q, region, np.array([0, 1]), 0.0006, SegmentOptions())
     assert floating.tolist() == [0]

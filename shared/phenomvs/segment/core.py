@@ -80,6 +80,8 @@ PIECE_TURN = 90.0
 APEX_PART_TURN = 125.0
 APEX_PART_BAND = 0.01
 APEX_PART_SHARE = 0.5
+#: A point redder than this (redness r / (r + g)) has a ripe fruit's colour, and so has a blob whose median is.
+RED = 0.55
 #: A cap of a sphere fitted this closely (RMS residual / radius) is the seen side of a fruit, not a curled leaf.
 FRUIT_CAP_RMS = 0.05
 #: A point whose STALK_NEIGHBOURS nearest neighbours spread along one line more than this (linearity) is on a stalk.
@@ -847,7 +849,7 @@ def _fruits(q, qc, stem, tree, vox, options) -> np.ndarray:
     k = int(np.clip((0.5 * dmin / vox) ** 2 * 3, 16, 60))
     f = pca_features(q, k, tree)
     col = colour_features(qc if options.use_colour else None, m)
-    cand = ~stem & ((f["scattering"] > 0.05) | (col["redness"] > 0.55))
+    cand = ~stem & ((f["scattering"] > 0.05) | (col["redness"] > RED))
     idx = np.flatnonzero(cand)
     if len(idx) < 10:
         return out
@@ -881,7 +883,7 @@ def _fruits_in_blob(q: np.ndarray, mem: np.ndarray, col: dict, options: SegmentO
     taken whole or not at all. A fruit that failed the test whole for another
     reason halves into two caps of one sphere, which count once.
     """
-    red = float(np.median(col["redness"][mem])) > 0.55
+    red = _is_red(col, mem)
     fruits: list[tuple[np.ndarray, float]] = []
     parts = [mem]
     for _ in range(1 + (FRUIT_SPLITS if red else 0)):
@@ -918,10 +920,15 @@ def _fruit_sphere(q: np.ndarray, mem: np.ndarray, col: dict, options: SegmentOpt
     # its radius), and no leaf curls that round.
     u = (q[mem] - centre) / max(r, 1e-9)
     spread = float(np.linalg.norm(u.mean(axis=0)))
-    red = float(np.median(col["redness"][mem])) > 0.55
+    red = _is_red(col, mem)
     if spread > (0.6 if red or rms < FRUIT_CAP_RMS * r else 0.35):
         return None
     return centre, r
+
+
+def _is_red(col: dict, mem: np.ndarray) -> bool:
+    """Whether the points ``mem`` are ripe-fruit red: their median redness (``col``, :func:`colour_features`) over RED."""
+    return float(np.median(col["redness"][mem])) > RED
 
 
 def _halves(q: np.ndarray, mem: np.ndarray, iterations: int = 10) -> list[np.ndarray]:
