@@ -152,20 +152,21 @@ def _heaviest_walk(sk: Skeleton, root: int, share: float = 0.35, look: int = 4) 
     for v in order[1:]:
         children[pred[v]].append(int(v))
 
-    def ahead(c: int, path: list[int], settle: int) -> float:
-        """How nearly child ``c`` of the walk's last node goes on the way the stem went ``settle`` nodes down."""
+    def way(path: list[int], settle: int) -> np.ndarray:
+        """Unit direction (3,) the stem went, over ``look`` nodes ending ``settle`` nodes below the walk's last."""
         below = path[max(0, len(path) - 1 - settle)]
         back = sk.nodes[below] - sk.nodes[path[max(0, len(path) - 1 - settle - look)]]
         back = back / (np.linalg.norm(back) + 1e-12) + np.array([0.0, 0.0, 1.0])
-        back /= np.linalg.norm(back)
-        # Direction of the branch's own first stretch: stop at its next junction, where
-        # following the heavier child could already turn into the next leaf up.
+        return back / np.linalg.norm(back)
+
+    def stretch(c: int, path: list[int]) -> np.ndarray:
+        """From the walk's last node to the end of child ``c``'s first stretch (3,): ``look`` nodes, or up to
+        its next junction, where following the heavier child could already turn into the next leaf up."""
         v, n = c, 0
         while len(children[v]) == 1 and n < look:
             v = children[v][0]
             n += 1
-        d = sk.nodes[v] - sk.nodes[path[-1]]
-        return float(d @ back / (np.linalg.norm(d) + 1e-12))
+        return sk.nodes[v] - sk.nodes[path[-1]]
 
     path = [int(root)]
     while children[path[-1]]:
@@ -175,13 +176,19 @@ def _heaviest_walk(sk: Skeleton, root: int, share: float = 0.35, look: int = 4) 
         if len(cands) == 1:
             path.append(cands[0])
             continue
+        ahead = {c: stretch(c, path) for c in cands}
         heaviest = max(cands, key=lambda c: weight[c])
         carries = all(weight[heaviest] >= OUTWEIGH * weight[c] for c in cands if c != heaviest)
-        if carries and max(cands, key=lambda c: ahead(c, path, SETTLE)) == heaviest:
+        if carries and _straightest(ahead, way(path, SETTLE)) == heaviest:
             path.append(heaviest)
         else:  # comparable branches (near the apex): keep going the way the stem went
-            path.append(max(cands, key=lambda c: ahead(c, path, 0)))
+            path.append(_straightest(ahead, way(path, 0)))
     return np.asarray(path, dtype=np.int64)
+
+
+def _straightest(ahead: dict[int, np.ndarray], back: np.ndarray) -> int:
+    """The key of ``ahead`` (branch: its first stretch (3,)) whose stretch is most nearly along ``back`` (3,, unit)."""
+    return max(ahead, key=lambda c: float(ahead[c] @ back / (np.linalg.norm(ahead[c]) + 1e-12)))
 
 
 def resample(polyline: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
