@@ -39,6 +39,7 @@ test-fast: setup
 bench: setup
 	$(PY) bench/run_bench.py
 	$(PY) bench/bench_skeleton.py
+	$(PY) bench/bench_tomatopgt.py
 	$(PY) bench/bench_render.py
 	$(PY) bench/bench_reconstruct.py
 	$(PY) bench/bench_rig.py
