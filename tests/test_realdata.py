@@ -141,6 +141,7 @@ def test_tomatopgt_junction_found_and_segmentation_scored(date):
     truth = np.array([ours.get(int(c), -1) for c in classes])
     _, nearest = cKDTree(measurement.plant.points).query(aligned)
     scores = segmentation_scores(truth, measurement.plant.fields["label"][nearest], classes=[1, 2])
-    # Measured: stem IoU 0.31-0.36, leaf IoU 0.52 (a 2.5 cm seedling is below what the segmentation
-    # is tuned for); asserted at that level so a regression shows.
+    # Measured when written: stem IoU 0.31-0.36, leaf IoU 0.52 (a 2.5 cm seedling is below what the
+    # segmentation is tuned for), asserted at that level so a regression shows; at 2211aeb .942 / .460 stem
+    # and .984 / .748 leaf (bench/bench_tomatopgt.py).
     assert scores.per_class[1].iou > 0.25 and scores.per_class[2].iou > 0.45
