@@ -157,7 +157,7 @@ def test_a_twin_cloud_goes_from_upload_to_traits_over_http(service, tmp_path):
 
 
 @pytest.mark.parametrize("backend", ["postgres-redis"], indirect=True)
-def test_a_twin_photo_capture_goes_from_upload_to_traits_over_http(service, ring_twin):
+def test_a_twin_photo_capture_goes_from_upload_to_traits_over_http(service, ring_twin, tmp_path):
     """The photo path: 30 rendered photos in two rings, uploaded in one request, reconstructed and measured."""
     url, key, _ = service
     api = httpx.Client(base_url=f"{url}/api/v1", headers={"Authorization": f"Bearer {key}"}, timeout=60)
@@ -188,7 +188,26 @@ def test_a_twin_photo_capture_goes_from_upload_to_traits_over_http(service, ring
         time.sleep(0.5)  # a status poll is a few ms; a longer wait only adds to the test's time after the job ends
     assert job["state"] == "succeeded", (job["error"], job["log"][-5:])
     traits = api.get(f"/projects/{project}/jobs/{job_id}/traits").json()
-    for name in ("plant_height", "plant_width", "plant_depth"):
-        assert traits[name] == pytest.approx(twin.truth[name], rel=0.05), name
-    names = {a["name"] for a in api.get(f"/projects/{project}/jobs/{job_id}/artifacts").json()["items"]}
-    assert {"cloud.ply", "report.json", "traits.json", "plant.ply"} <= names
+    artifacts = {a["name"]: a["id"] for a in api.get(f"/projects/{project}/jobs/{job_id}/artifacts").json()["items"]}
+    assert {"cloud.ply", "report.json", "traits.json", "plant.ply"} <= set(artifacts)
+    sizes = {name: traits[name] for name in ("plant_height", "plant_width", "plant_depth")}
+    if any(sizes[name] != pytest.approx(twin.truth[name], rel=0.05) for name in sizes):
+        # Once in a CI run the width came out 0.99 m against 0.60 (the same run alone passed): say where the
+        # plant's extremes lie and keep its files, so that such a run tells what was measured.
+        pytest.fail(f"{sizes} against {[round(twin.truth[name], 4) for name in sizes]}; "
+                    f"{_plant_extent(api, project, artifacts, tmp_path)}")
+
+
+def _plant_extent(api: httpx.Client, project: int, artifacts: dict[str, int], folder) -> str:
+    """Where a measured plant's points lie (the traits stage's plant.ply, kept in ``folder`` with the
+    reconstruction's report): its horizontal extent over all points and over the middle 99.8 %."""
+    import numpy as np
+
+    from phenomvs.cloud.io import read_cloud
+
+    for name in ("plant.ply", "report.json"):
+        (folder / name).write_bytes(api.get(f"/projects/{project}/artifacts/{artifacts[name]}/content").content)
+    xy = read_cloud(folder / "plant.ply").points[:, :2]
+    every, most = np.ptp(xy, axis=0), np.diff(np.percentile(xy, [0.1, 99.9], axis=0), axis=0)[0]
+    return (f"plant.ply: {len(xy)} points, x and y spans {every.round(3).tolist()} m, of the middle 99.8 % "
+            f"{most.round(3).tolist()} m; files kept in {folder}")
