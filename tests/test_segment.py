@@ -339,16 +339,43 @@ def test_a_floater_joined_to_the_stem_foot_is_no_leaf_but_a_low_leaf_piece_is():
 
     # At a seedling's foot (1/2005 of the sweep at 190,000 points): an MVS floater's blob, 3-7 mm in spread, and 20
     # points of the stem's surface below and above it that the tube left out, one region drawn out along the stem
-    # (no ball); and a piece of leaf blade as low, 2 x 1 cm, as thick as its noise.
+    # (no ball); and a piece of leaf blade as low, 1 x 0.5 cm, as thick as its noise, sampled as the analysis
+    # subset holds a surface (about one point a 0.6 mm voxel).
     rng = np.random.default_rng(11)
     blob = rng.normal([0.006, 0.0, 0.02], [0.0035, 0.004, 0.007], (40, 3))
     turn, rise = rng.uniform(-0.5, 0.5, 20), rng.uniform(0.004, 0.05, 20)
     foot = np.column_stack([0.0022 * np.cos(turn), 0.0022 * np.sin(turn), rise])
-    blade = np.column_stack([rng.uniform(0.01, 0.03, 60), rng.uniform(-0.005, 0.005, 60),
-                             0.02 + rng.normal(0.0, 0.001, 60)])
+    u, v = np.meshgrid(np.arange(0.01, 0.02, 0.0006), np.arange(-0.0025, 0.0025, 0.0006))
+    blade = np.column_stack([u.ravel(), v.ravel(), 0.02 + rng.normal(0.0, 0.001, u.size)])
     q = np.vstack([blob, foot, blade])
-    region = np.r_[np.zeros(60, int), np.ones(60, int)]
+    region = np.r_[np.zeros(60, int), np.ones(len(blade), int)]
     ev = np.linalg.eigvalsh(np.cov(q[:60].T))
     assert ev[0] < FLOATER_ISOTROPY * ev[2]  # no ball: the floater rule of old missed it
     floating = _floaters(q, region, np.array([0, 1]), 0.0006, SegmentOptions())
     assert floating.tolist() == [0]
+
+
+def test_a_sparse_floater_apart_from_the_plant_is_no_leaf_but_a_small_piece_of_blade_is():
+    from phenomvs.segment.core import FLOATER_ISOTROPY, _floaters
+
+    # A detached MVS floater as at 1/1006 and 1/3003 of the sweep at 210,000 points: 25 points scattered 1.5 x 3.4
+    # x 4.9 mm (standard deviations), 3-4 cm up: no ball, and too thin for the rule at the stem's foot; taken for a
+    # detached leaf it made a fourth node at 0.5 cm. Beside it a small piece of a young leaf's blade of as many
+    # points, one a voxel on a gently curved sheet with its noise, as a voxel-thinned cloud holds it.
+    vox = 0.0006
+    rng = np.random.default_rng(5)
+    floater = rng.normal([0.01, 0.0, 0.035], [0.0015, 0.0034, 0.0049], (25, 3)) @ _rotation(rng)
+    u, v = np.meshgrid(np.arange(7) * vox, np.arange(4) * vox)
+    u, v = u.ravel()[:25], v.ravel()[:25]
+    blade = np.column_stack([u, v, 300.0 * u**2]) + [0.0, 0.02, 0.08] + rng.normal(0.0, 0.0002, (25, 3))
+    q = np.vstack([floater, blade])
+    region = np.r_[np.zeros(25, int), np.ones(25, int)]
+    ev = np.linalg.eigvalsh(np.cov(floater.T))
+    assert ev[0] < FLOATER_ISOTROPY * ev[2]  # no ball
+    assert _floaters(q, region, np.array([0, 1]), vox, SegmentOptions()).tolist() == [0]
+
+
+def _rotation(rng) -> np.ndarray:
+    """A random rotation matrix (3, 3)."""
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    return q * np.sign(np.diag(r))

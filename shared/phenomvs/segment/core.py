@@ -23,6 +23,9 @@ FLOATER_SIZE = 0.012
 #: ... or, nine tenths below SOIL_HEIGHT, one thicker (m, standard deviation across its flattest direction) than
 #: this many times the surface noise or one voxel: a floater joined to a few points of the stem's foot.
 FLOATER_THICKNESS = 2.5
+#: ... or one whose points lie farther apart (median distance to the nearest, in voxels) than this: a cloud of
+#: scattered points, not a surface, which the analysis voxel samples at about one point a voxel.
+FLOATER_SPARSITY = 2.0
 #: A leafy region smaller than this in every direction (m) is a fragment of a leaf, not a leaf.
 FRAGMENT_SIZE = 0.01
 #: A leafy region nine tenths below this height (m) and not green is soil or pot joined to the stem's base
@@ -789,7 +792,14 @@ def _floaters(q: np.ndarray, region: np.ndarray, candidates: np.ndarray, vox: fl
     tube left out, is drawn out along the stem and no ball, but it is thick
     (on the twins' seedlings 3.0-3.7 mm across its flattest direction, where a
     leaf's or petiole's piece is its noise and the voxel thick): taken for a
-    leaf, it put a node at 1.3 cm, under the lowest leaf's at 4-5 cm.
+    leaf, it put a node at 1.3 cm, under the lowest leaf's at 4-5 cm. And a
+    floater standing apart from the plant, drawn out too, is counted a
+    detached leaf whatever its shape; but it is sparse: its points scatter
+    through a volume, where the analysis subset holds about one point a voxel
+    of a leaf's or stem's surface (on the twins the median distance from a
+    point to its nearest is 0.8-1.3 voxels on any organ's piece, 3.2 on the
+    two detached floaters of 21 and 25 points that made a seedling's fourth
+    node, at 0.4-0.6 cm).
     """
     out = []
     for r in candidates:
@@ -799,7 +809,8 @@ def _floaters(q: np.ndarray, region: np.ndarray, candidates: np.ndarray, vox: fl
         ev = np.linalg.eigvalsh(np.cov(pts.T))
         ball = ev[0] > FLOATER_ISOTROPY * ev[2] and np.sqrt(ev[2]) < FLOATER_SIZE
         low = np.percentile(pts[:, 2], 90) < SOIL_HEIGHT
-        if ball or (low and np.sqrt(ev[0]) > FLOATER_THICKNESS * max(options.noise, vox)):
+        sparse = np.median(cKDTree(pts).query(pts, k=2)[0][:, 1]) > FLOATER_SPARSITY * vox
+        if ball or sparse or (low and np.sqrt(ev[0]) > FLOATER_THICKNESS * max(options.noise, vox)):
             out.append(int(r))
     return np.asarray(out, dtype=np.int64)
 
