@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from phenomvs.evaluate import segmentation_scores
 from phenomvs.labels import Organ
@@ -364,7 +365,7 @@ def test_a_sparse_floater_apart_from_the_plant_is_no_leaf_but_a_small_piece_of_b
     # points, one a voxel on a gently curved sheet with its noise, as a voxel-thinned cloud holds it.
     vox = 0.0006
     rng = np.random.default_rng(5)
-    floater = [0.01, 0.0, 0.035] + rng.normal(0.0, [0.0015, 0.0034, 0.0049], (25, 3)) @ _rotation(rng)
+    floater = [0.01, 0.0, 0.035] + rng.normal(0.0, [0.0015, 0.0034, 0.0049], (25, 3)) @ Rotation.random(random_state=rng).as_matrix()
     u, v = np.meshgrid(np.arange(7) * vox, np.arange(4) * vox)
     u, v = u.ravel()[:25], v.ravel()[:25]
     blade = np.column_stack([u, v, 300.0 * u**2]) + [0.0, 0.02, 0.08] + rng.normal(0.0, 0.0002, (25, 3))
@@ -373,9 +374,3 @@ def test_a_sparse_floater_apart_from_the_plant_is_no_leaf_but_a_small_piece_of_b
     ev = np.linalg.eigvalsh(np.cov(floater.T))
     assert ev[0] < FLOATER_ISOTROPY * ev[2]  # no ball
     assert _floaters(q, region, np.array([0, 1]), vox, SegmentOptions()).tolist() == [0]
-
-
-def _rotation(rng) -> np.ndarray:
-    """A random rotation matrix (3, 3)."""
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    return q * np.sign(np.diag(r))

@@ -16,10 +16,11 @@ import sys
 import time
 
 import httpx
+import numpy as np
 import pytest
 
 from isolation import database_name, redis_url
-from phenomvs.cloud.io import write_cloud
+from phenomvs.cloud.io import read_cloud, write_cloud
 from phenomvs.synth import make_twin
 
 pytestmark = pytest.mark.slow
@@ -201,10 +202,6 @@ def test_a_twin_photo_capture_goes_from_upload_to_traits_over_http(service, ring
 def _plant_extent(api: httpx.Client, project: int, artifacts: dict[str, int], folder) -> str:
     """Where a measured plant's points lie (the traits stage's plant.ply, kept in ``folder`` with the
     reconstruction's report): its horizontal extent over all points and over the middle 99.8 %."""
-    import numpy as np
-
-    from phenomvs.cloud.io import read_cloud
-
     for name in ("plant.ply", "report.json"):
         (folder / name).write_bytes(api.get(f"/projects/{project}/artifacts/{artifacts[name]}/content").content)
     xy = read_cloud(folder / "plant.ply").points[:, :2]
