@@ -233,6 +233,28 @@ def test_a_patch_nearer_the_stem_than_any_leaf_is_a_leaf_whose_petiole_was_lost(
     assert (out[:800] == 0).all()
 
 
+@pytest.mark.parametrize("gap, stub_points, joined", [
+    (0.005, 45, True),     # the lowest leaf's stub at the stem and its blade's patch beside it, 0.5 cm apart
+    (0.025, 45, False),    # 2.5 cm apart: the patch is a leaf whose petiole was lost, beside another leaf
+    (0.005, 400, False),   # beside a whole leaf: the patch is a leaf of its own
+])
+def test_a_detached_patch_beside_a_small_stub_at_the_stem_is_the_stubs_blade(gap, stub_points, joined):
+    from phenomvs.segment.core import STUB_SHARE, _stubs_and_patches
+
+    # 4/2007 of the sweep at 210,000 points: the canopy hides the lowest leaf, whose stub (58 analysed points)
+    # touches the stem, and a patch of its blade (144 points) lies 0.7 cm beside it, joined to it by no path.
+    rng = np.random.default_rng(13)
+    leaf = np.column_stack([rng.uniform(0.05, 0.15, 900), rng.uniform(-0.03, 0.03, 900), np.full(900, 0.20)])
+    stub = np.column_stack([rng.uniform(0.004, 0.02, stub_points), rng.uniform(-0.003, 0.003, stub_points),
+                            np.full(stub_points, 0.08)])
+    patch = np.column_stack([rng.uniform(0.02, 0.04, 120) + gap, rng.uniform(-0.01, 0.01, 120), np.full(120, 0.08)])
+    points = np.vstack([leaf, stub, patch]) + rng.normal(0.0, 3e-4, (900 + stub_points + 120, 3))
+    region = np.r_[np.zeros(900, int), np.ones(stub_points, int), np.full(120, 2)]  # region 2 is detached
+    out = _stubs_and_patches(points, region, 2, STUB_SHARE * SegmentOptions().min_leaf_points)
+    assert (out[:-120] == region[:-120]).all()
+    assert (out[-120:] == (1 if joined else 2)).all()
+
+
 def test_pca_features_at_some_points_are_theirs_among_all():
     from phenomvs.segment.features import pca_features
 
@@ -275,6 +297,44 @@ def test_touching_pieces_inserted_close_together_on_one_side_are_one_leaf(spans,
     assert (len(np.unique(out)) == 1) == joined
 
 
+@pytest.mark.parametrize("bears_fruit, peduncle_azimuth, joined", [
+    (True, 20.0, True),     # the truss's fruit rest on the blade: its peduncle took half of it
+    (False, 20.0, False),   # no fruit: a leaf 12 cm higher, as close in azimuth, touching this one's blade
+    (True, 137.5, False),   # fruit, but the region leaves the stem a node round: the next leaf's
+])
+def test_a_blade_parted_by_a_truss_resting_on_it_is_one_leaf(bears_fruit, peduncle_azimuth, joined):
+    from phenomvs.segment.core import _join_split_leaves
+    from phenomvs.skeleton.graph import knn_graph
+
+    # A leaf inserted at 50 cm on a vertical stem (x = y = 0): a petiole out along x, then a blade 10 x 6 cm
+    # rising outwards. The split by insertion gave the blade's one side (y > 0) to a truss's peduncle, which
+    # inserts 12 cm higher and runs down to the blade (7/2002, 6/2006, 5/3002 of the sweep: 10.8-13.1 cm higher,
+    # 17-31 degrees round).
+    rng = np.random.default_rng(3)
+    petiole = np.column_stack([np.arange(0.004, 0.05, 0.002), np.zeros(23), np.full(23, 0.50)])
+    x, y = np.meshgrid(np.arange(0.05, 0.15, 0.003), np.arange(-0.0285, 0.03, 0.003))
+    blade = np.column_stack([x.ravel(), y.ravel(), 0.50 + 0.2 * (x.ravel() - 0.05)])
+    turn = np.radians(peduncle_azimuth)
+    start = np.array([0.004 * np.cos(turn), 0.004 * np.sin(turn), 0.62])
+    bend = np.array([0.05 * np.cos(turn), 0.05 * np.sin(turn), 0.60])  # out from the stem, then down to the blade
+    peduncle = np.vstack([start + np.linspace(0.0, 1.0, 25)[:, None] * (bend - start),
+                          bend + np.linspace(0.0, 1.0, 66)[1:, None] * (np.array([0.10, 0.015, 0.51]) - bend)])
+    q = np.vstack([petiole, blade[blade[:, 1] < 0], blade[blade[:, 1] > 0], peduncle])
+    q += rng.normal(0.0, 2e-4, q.shape)
+    region = np.r_[np.zeros(23 + int(np.sum(blade[:, 1] < 0)), int), np.ones(int(np.sum(blade[:, 1] > 0)) + 90, int)]
+    graph = knn_graph(q, 8, max_edge="spacing")
+    edges = graph.tocoo()
+    contact = np.sum(region[edges.row] != region[edges.col]) / 2
+    assert 25 <= contact < 0.4 * np.bincount(region).min()  # touching along a cut across the blade, no wrap
+    insertion = np.array([petiole[0], start])
+    axis = np.column_stack([np.zeros(81), np.zeros(81), np.linspace(0.0, 0.8, 81)])
+    out = _join_split_leaves(q, region, np.ones(len(q), bool), graph, insertion, axis,
+                             bears_fruit=np.array([False, bears_fruit]))
+    assert (len(np.unique(out)) == 1) == joined
+    if joined:
+        assert (out == 0).all()  # the leaf keeps the id of its own insertion, the lower one
+
+
 def _chain(start: int, n: int) -> list[tuple[int, int]]:
     """Edges joining nodes start, start + 1, ..., start + n - 1 one after the other."""
     return [(start + i, start + i + 1) for i in range(n - 1)]
@@ -314,25 +374,53 @@ def _sphere_points(centre, radius: float, n: int, rng) -> np.ndarray:
     return np.asarray(centre) + radius * u / np.linalg.norm(u, axis=1, keepdims=True) + rng.normal(0.0, 5e-4, (n, 3))
 
 
-@pytest.mark.parametrize("centres", [
-    [(0.0, 0.0, 0.5)],
-    [(0.0, 0.0, 0.5), (0.05, 0.0, 0.5)],
-    [(0.0, 0.0, 0.5), (0.049, 0.0, 0.5), (0.0245, 0.042, 0.49)],
-], ids=["one", "two touching", "three touching"])
-def test_touching_ripe_fruits_are_found_one_by_one(centres):
+RIPE, UNRIPE = (0.8, 0.15, 0.1), (0.3, 0.55, 0.2)
+
+
+@pytest.mark.parametrize("colour, radius, n, vox, centres", [
+    (RIPE, 0.025, 500, 0.0035, [(0, 0, 0)]),
+    (RIPE, 0.025, 500, 0.0035, [(0, 0, 0), (2, 0, 0)]),
+    (RIPE, 0.025, 500, 0.0035, [(0, 0, 0), (1.96, 0, 0), (0.98, 1.68, -0.4)]),
+    (UNRIPE, 0.01, 70, 0.0027, [(0, 0, 0)]),
+    (UNRIPE, 0.01, 70, 0.0027, [(0, 0, 0), (2, 0, 0)]),
+], ids=["ripe", "two ripe touching", "three ripe touching", "unripe", "two unripe touching"])
+def test_touching_fruits_are_found_one_by_one(colour, radius, n, vox, centres):
     from scipy.spatial import cKDTree
 
-    from phenomvs.segment.core import _fruits
+    from phenomvs.segment.fruit import find_fruits
 
-    # Ripe fruits 5 cm across, touching in a truss, seen all round: one candidate blob that no sphere fits.
+    # Fruits touching in a truss, seen all round: one candidate blob that no sphere fits (``centres`` in radii).
+    # Ripe ones 5 cm across; green ones 2 cm across, sampled as the analysis subset of 5/2002 of the sweep at
+    # 210,000 points, where a truss of three green fruits, none of them found, was counted a leaf.
     rng = np.random.default_rng(1)
-    q = np.vstack([_sphere_points(c, 0.025, 500, rng) for c in centres])
-    red = np.tile([0.8, 0.15, 0.1], (len(q), 1))
-    fruit = _fruits(q, red, np.zeros(len(q), bool), cKDTree(q), 0.0035, SegmentOptions())
+    q = np.vstack([_sphere_points(np.array([0.0, 0.0, 0.5]) + radius * np.array(c), radius, n, rng) for c in centres])
+    rgb = np.tile(colour, (len(q), 1))
+    fruit = find_fruits(q, rgb, np.zeros(len(q), bool), cKDTree(q), vox, SegmentOptions())
     assert fruit.max() == len(centres)  # a fruit halved is not two
     for k in range(len(centres)):  # each sphere's points are one fruit's
-        own = fruit[500 * k : 500 * (k + 1)]
+        own = fruit[n * k : n * (k + 1)]
         assert np.mean(own == np.bincount(own).argmax()) > 0.95
+
+
+@pytest.mark.parametrize("shape", ["rolled", "cupped"])
+def test_a_curled_green_leaf_is_no_fruit_whole_or_halved(shape):
+    from scipy.spatial import cKDTree
+
+    from phenomvs.segment.fruit import find_fruits
+
+    # Green blobs are halved to find touching unripe fruits; a curled blade's halves are no spheres seen all round:
+    # a blade rolled into a tube 3 cm across, and one cupped like a bowl (a cap of a sphere 6 cm across).
+    rng = np.random.default_rng(5)
+    if shape == "rolled":
+        turn, along = np.meshgrid(np.radians(np.arange(0.0, 250.0, 7.0)), np.arange(0.0, 0.07, 0.002))
+        q = np.column_stack([0.015 * np.cos(turn.ravel()), along.ravel(), 0.5 + 0.015 * np.sin(turn.ravel())])
+    else:
+        u = rng.normal(size=(4000, 3))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        q = np.array([0.0, 0.0, 0.5]) + 0.03 * u[u[:, 2] < -0.4][:800]
+    q = q + rng.normal(0.0, 5e-4, q.shape)
+    fruit = find_fruits(q, np.tile(UNRIPE, (len(q), 1)), np.zeros(len(q), bool), cKDTree(q), 0.0035, SegmentOptions())
+    assert fruit.max() == 0
 
 
 def test_a_floater_joined_to_the_stem_foot_is_no_leaf_but_a_low_leaf_piece_is():

@@ -12,7 +12,7 @@ from scipy.spatial import cKDTree
 from phenomvs.cloud.filters import median_spacing, thin_indices, voxel_downsample_indices
 from phenomvs.cloud.ground import excess_green
 from phenomvs.labels import Organ
-from phenomvs.segment.features import colour_features, pca_features, sphere_fit
+from phenomvs.segment.fruit import find_fruits, trusses
 from phenomvs.segment.stem import fit_stem, stem_path
 from phenomvs.skeleton.graph import knn_graph
 
@@ -44,6 +44,11 @@ HIDDEN_RISE = 0.01
 #: Patches of a leaf whose petiole the stereo lost, nearer to the stem than to any other leaf, within this of each
 #: other (m): one leaf.
 LOST_LEAF_GAP = 0.03
+#: A detached leaf within PATCH_GAP (m) of a joined region of fewer than STUB_SHARE times the fewest points of a leaf
+#: is the blade of that stub: the lowest leaf seen in two patches (0.7 cm apart on the twin that showed it; a leaf whose
+#: petiole was lost lies 2.1 cm or more from any other).
+PATCH_GAP = 0.015
+STUB_SHARE = 3
 #: Gap in azimuth (degrees) round the stem, or in height (m), that parts two petioles' contacts.
 SPLIT_AZIMUTH = 60.0
 SPLIT_HEIGHT = 0.008
@@ -66,6 +71,11 @@ CLASP_HEIGHT = 0.015
 WRAP_CONTACT = 0.4
 WRAP_AZIMUTH = 50.0
 WRAP_HEIGHT = 0.15
+#: ... or touching, where one of them bears fruit but is no truss (:func:`phenomvs.segment.fruit.trusses`), leaving
+#: the stem within FRUIT_BLADE_AZIMUTH degrees at most WRAP_HEIGHT m apart: a blade that a truss's fruit rest on,
+#: parted between the leaf's insertion and the truss's peduncle, which inserts higher up (on the twins 17-31
+#: degrees, 10.8-13.1 cm; leaves three nodes apart turn 52.5 degrees).
+FRUIT_BLADE_AZIMUTH = 40.0
 #: A piece that reaches at most PIECE_REACH m from its insertion, at most PIECE_SHARE of the size of a leafy region
 #: that touches it by at least PIECE_CONTACT neighbour edges per point of the piece, inserted at most
 #: SAME_LEAF_HEIGHT apart: a stretch of that leaf's petiole.
@@ -83,24 +93,6 @@ PIECE_TURN = 90.0
 APEX_PART_TURN = 125.0
 APEX_PART_BAND = 0.01
 APEX_PART_SHARE = 0.5
-#: A point redder than this (redness r / (r + g)) has a ripe fruit's colour, and so has a blob whose median is.
-RED = 0.55
-#: A cap of a sphere fitted this closely (RMS residual / radius) is the seen side of a fruit, not a curled leaf.
-FRUIT_CAP_RMS = 0.05
-#: A point whose STALK_NEIGHBOURS nearest neighbours spread along one line more than this (linearity) is on a stalk.
-STALK_LINEARITY = 0.8
-STALK_NEIGHBOURS = 12
-#: Share of a fruit-bearing region's other points on a stalk that makes it a truss.
-STALK_SHARE = 0.09
-#: A region this share of whose points are on found fruit bears fruit (on the twins: trusses 0.20-0.92; leaves that
-#: fruit rest on 0.01-0.11, and 0.43 where a leaf and the truss touching it made one region).
-FRUIT_SHARE = 0.2
-#: ... and one at least this share fruit is a truss, stalk seen or not: its pedicels are short and hidden by the
-#: fruit, and the fruit not found count among its other points (7/1002 of the sweep: 0.61 fruit, 8.9 % stalk).
-TRUSS_FRUIT_SHARE = 0.5
-#: A red candidate blob that no sphere fits is halved this many times over, at most, to find the fruits it holds
-#: (:func:`_fruits_in_blob`).
-FRUIT_SPLITS = 2
 
 
 @dataclass(frozen=True)
@@ -205,24 +197,17 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
     region, insert_h, insert_pt = _branches(q, graph, stem, axis, radius, vox, options)
 
     # 4. fruit
-    fruit_id = _fruits(q, qc, stem, tree, vox, options)
+    fruit_id = find_fruits(q, qc, stem, tree, vox, options)
     is_fruit = fruit_id > 0
-    # branches carrying fruit are trusses
     n_reg = int(region.max()) + 1 if (region >= 0).any() else 0
-    truss = np.zeros(max(n_reg, 1), dtype=bool)
-    if n_reg and is_fruit.any():
-        reg_f = np.bincount(region[is_fruit & (region >= 0)], minlength=n_reg)
-        reg_n = np.bincount(region[region >= 0], minlength=n_reg)
-        carries = reg_f >= FRUIT_SHARE * reg_n
-        half_fruit = carries & (reg_f >= TRUSS_FRUIT_SHARE * reg_n)  # a truss without the stalk test
-        truss[: n_reg] = half_fruit | _stalks(q, region, is_fruit, carries & ~half_fruit, tree)
+    truss, carries = trusses(q, region, is_fruit, tree)
     leafy = (region >= 0) & ~truss[np.maximum(region, 0)] & ~is_fruit
     floating = _floaters(q, region, np.unique(region[leafy]), vox, options)
     soil = _soil(q, qc, region, np.unique(region[leafy]))
     noise = leafy & (np.isin(region, np.r_[floating, soil]) | _soil_pieces(q, qc, leafy, graph, options.min_leaf_points))
     label[noise] = int(Organ.BACKGROUND)
     leafy &= ~noise
-    region = _join_split_leaves(q, region, leafy, graph, insert_pt, axis)
+    region = _join_split_leaves(q, region, leafy, graph, insert_pt, axis, bears_fruit=carries & ~truss)
     region = _join_fragments(q, region, leafy)
     ped = (region >= 0) & truss[np.maximum(region, 0)] & ~is_fruit
     label[ped] = int(Organ.PEDUNCLE if options.keep_peduncle else Organ.STEM)
@@ -313,6 +298,7 @@ def _branches(q, graph, stem, axis, radius, vox, options):
     if small.any() and (~small).any():
         _, j = cKDTree(q[rest][~small]).query(q[rest][small])
         reg[small] = reg[~small][j]
+    reg = _stubs_and_patches(q[rest], reg, n_joined, STUB_SHARE * options.min_leaf_points)
     # the youngest leaves at the apex, joined only through the stem's tip above the tube, are leaves apart
     before = reg
     reg = _part_apex_leaves(q[rest], sub, reg, touch, reach_axis[near_ax], top, max(options.min_leaf_points, 1))
@@ -387,27 +373,37 @@ def _detached_leaves(points: np.ndarray, stem_points: np.ndarray, graph, reached
     return out, int(n_new)
 
 
-def _stalks(q: np.ndarray, region: np.ndarray, is_fruit: np.ndarray, asked: np.ndarray, tree: cKDTree) -> np.ndarray:
-    """Whether each region's points beside its fruit hold a stalk (R,): a STALK_SHARE of them locally linear;
-    found for the regions ``asked`` (R,) about, False for the others.
+def _stubs_and_patches(points: np.ndarray, region: np.ndarray, first_detached: int, stub_points: int) -> np.ndarray:
+    """Region ids (K,) with each detached leaf (ids ``first_detached`` on, :func:`_detached_leaves`) that lies
+    within PATCH_GAP of a joined region of fewer than ``stub_points`` points given to that region.
 
-    A truss is a peduncle with fruit on pedicels; a fifth of fruit among a
-    region's points (FRUIT_SHARE) is not enough to call it one, since the
-    fruit of a truss hanging over a leaf rests on the blade and the split by
-    insertion can give it to the leaf's region. Blades are sheets: on the
-    twins the other points of leaves carrying fruit were 3-7 % linear, those
-    of trusses 7-82 % (less where fruit went unfound and counts among them;
-    half fruit or more is a truss without this test, TRUSS_FRUIT_SHARE).
+    The canopy hides the lowest leaf from most cameras, and what is left of
+    it can be a stub touching the stem and, beside it, a patch of its blade
+    that no path joins to the stub (4/2007 of the sweep at 210,000 points: 58
+    analysed points at the stem, 144 in the patch, 0.7 cm apart). Beside a
+    whole leaf such a patch is a leaf of its own (or a piece that the later
+    rules join). ``points`` (K, 3) are the non-stem points, ``region`` (K,)
+    their regions.
     """
-    n = len(asked)
-    plain = np.flatnonzero((region >= 0) & ~is_fruit & asked[np.maximum(region, 0)])
-    linear = pca_features(q, STALK_NEIGHBOURS, tree, at=plain)["linearity"] > STALK_LINEARITY
-    counts = np.bincount(region[plain], minlength=n)
-    return asked & (np.bincount(region[plain[linear]], minlength=n) >= STALK_SHARE * counts)
+    out = region.copy()
+    size = np.bincount(region)
+    detached = np.flatnonzero((np.arange(len(size)) >= first_detached) & (size > 0))
+    joined = region < first_detached
+    if not len(detached) or not joined.any():
+        return out
+    tree, joined_region = cKDTree(points[joined]), region[joined]
+    for d in detached:
+        dist, j = tree.query(points[region == d], distance_upper_bound=PATCH_GAP)
+        near = np.isfinite(dist)
+        if near.any():
+            stub = joined_region[j[near][np.argmin(dist[near])]]
+            if size[stub] < stub_points:
+                out[region == d] = stub
+    return out
 
 
 def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, graph, insertion: np.ndarray,
-                       axis: np.ndarray) -> np.ndarray:
+                       axis: np.ndarray, bears_fruit: np.ndarray | None = None) -> np.ndarray:
     """Region ids (M,) with the pieces of one leaf, parted by the stem's tube, joined.
 
     Where a petiole runs close along the stem, the tube claims a stretch of it
@@ -456,6 +452,13 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     leaf inserted within CLASP_HEIGHT of it (the youngest leaf of a seedling,
     1/1007 of the bench's cohort: 7 degrees and 6 mm apart), it is a piece of
     that leaf; two leaves that close in height turn 52 degrees or more.
+
+    The fruit of a truss resting on a blade join it to the truss's peduncle,
+    and the split by insertion can give much of the blade to the peduncle's
+    insertion, some centimetres above the leaf's: a leafy region bearing fruit
+    (``bears_fruit`` (R,), per region; not a truss) holds the rest of a leaf
+    it touches by SAME_LEAF_CONTACT edges, leaving the stem within
+    FRUIT_BLADE_AZIMUTH degrees of it, up to WRAP_HEIGHT apart.
     """
     if len(np.unique(region[leafy])) < 2:
         return region
@@ -491,6 +494,8 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
         return region
     r1, r2 = r1[cand], r2[cand]
     touching, held, wrapped, cut = (rule[cand] for rule in (touching, held, wrapped, cut))
+    laden = np.zeros(n, dtype=bool) if bears_fruit is None else np.asarray(bears_fruit)[:n]
+    on_blade = touching & (laden[r1] | laden[r2])
     _, foot = cKDTree(axis).query(insertion)
     azimuth = np.full(n, np.nan)
     for r in np.unique(np.r_[r1, r2]):
@@ -500,7 +505,8 @@ def _join_split_leaves(q: np.ndarray, region: np.ndarray, leafy: np.ndarray, gra
     same = ((touching & (turn <= SAME_LEAF_AZIMUTH) | held & (turn < PIECE_TURN)) & (rise <= SAME_LEAF_HEIGHT)
             | touching & (turn <= CLASP_AZIMUTH) & (rise <= CLASP_HEIGHT)
             | wrapped & (turn <= WRAP_AZIMUTH) & (rise <= WRAP_HEIGHT)
-            | cut & (turn <= SAME_LEAF_AZIMUTH) & (rise <= CLASP_HEIGHT))
+            | cut & (turn <= SAME_LEAF_AZIMUTH) & (rise <= CLASP_HEIGHT)
+            | on_blade & (turn <= FRUIT_BLADE_AZIMUTH) & (rise <= WRAP_HEIGHT))
     if not same.any():
         return region
     merge = coo_matrix((np.ones(int(same.sum())), (r1[same], r2[same])), shape=(n, n))
@@ -850,110 +856,3 @@ def _soil_pieces(q: np.ndarray, qc: np.ndarray | None, leafy: np.ndarray, graph,
     _, piece = connected_components(graph[low][:, low], directed=False)
     out[low] = (np.bincount(piece) >= min_points)[piece]
     return out
-
-
-def _fruits(q, qc, stem, tree, vox, options) -> np.ndarray:
-    """Fruit id (M,) per analysed point (0 none), numbered bottom-up."""
-    m = len(q)
-    out = np.zeros(m, dtype=np.int32)
-    dmin = options.fruit_diameter[0]
-    k = int(np.clip((0.5 * dmin / vox) ** 2 * 3, 16, 60))
-    f = pca_features(q, k, tree)
-    col = colour_features(qc if options.use_colour else None, m)
-    cand = ~stem & ((f["scattering"] > 0.05) | (col["redness"] > RED))
-    idx = np.flatnonzero(cand)
-    if len(idx) < 10:
-        return out
-    sub = knn_graph(q[idx], 8, max_edge="spacing")
-    nc, cl = connected_components(sub, directed=False)
-    found = []
-    for c in range(nc):
-        mem = idx[cl == c]
-        if len(mem) < 10:
-            continue
-        found.extend(_fruits_in_blob(q, mem, col, options))
-    if not found:
-        return out
-    found.sort(key=lambda cr: cr[0][2])
-    best = np.full(m, np.inf)
-    for i, (centre, r) in enumerate(found, start=1):
-        d = np.abs(np.linalg.norm(q - centre, axis=1) - r)
-        on = ~stem & (d < 0.25 * r + 2 * options.noise) & (d < best)
-        out[on] = i
-        best[on] = d[on]
-    return out
-
-
-def _fruits_in_blob(q: np.ndarray, mem: np.ndarray, col: dict, options: SegmentOptions) -> list[tuple[np.ndarray, float]]:
-    """(centre (3,), radius m) of each fruit that the candidate blob ``q[mem]`` is or holds.
-
-    Touching fruits make one blob that no sphere fits (on the twins' trusses
-    two and three ripe fruits in a row, which left the truss a leaf). A red
-    blob is fruit: it is halved (:func:`_halves`), up to FRUIT_SPLITS times
-    over, until its parts are fruits. A green one may be a curled leaf and is
-    taken whole or not at all. A fruit that failed the test whole for another
-    reason halves into two caps of one sphere, which count once.
-    """
-    red = _is_red(col, mem)
-    fruits: list[tuple[np.ndarray, float]] = []
-    parts = [mem]
-    for _ in range(1 + (FRUIT_SPLITS if red else 0)):
-        unfit = []
-        for part in parts:
-            fruit = _fruit_sphere(q, part, col, options)
-            if fruit is None:
-                unfit.append(part)
-            elif all(np.linalg.norm(fruit[0] - c) > 0.5 * max(fruit[1], r) for c, r in fruits):
-                fruits.append(fruit)  # touching fruits' centres lie r1 + r2 apart
-        parts = [half for part in unfit if len(part) >= 20 for half in _halves(q, part)]
-    return fruits
-
-
-def _fruit_sphere(q: np.ndarray, mem: np.ndarray, col: dict, options: SegmentOptions) -> tuple[np.ndarray, float] | None:
-    """Centre (3,) and radius (m) of the fruit that the candidate points ``q[mem]`` are, or None if they are none."""
-    dmin, dmax = options.fruit_diameter
-    ext = np.ptp(q[mem], axis=0).max()
-    if ext < 0.6 * dmin or ext > 1.3 * dmax:
-        return None
-    # Refit without the worst points: the pedicel and a few stray points bend a small fruit's fit.
-    centre, r, rms = sphere_fit(q[mem])
-    resid = np.abs(np.linalg.norm(q[mem] - centre, axis=1) - r)
-    inl = resid <= max(2.5 * float(np.median(resid)), 2.0 * options.noise)
-    if inl.mean() < 0.8 or inl.sum() < 10:
-        return None
-    mem = mem[inl]
-    centre, r, rms = sphere_fit(q[mem])
-    if not (0.5 * dmin <= r <= 0.5 * dmax) or rms > options.fruit_rms * r:
-        return None
-    # A fruit is seen from all round: its points' directions from the centre cancel out;
-    # a curled leaf is a cap (mean direction long). Red colour relaxes the test, and so does a close fit:
-    # a fruit in a truss, seen from one side, is a cap too, but of a sphere (on the twins within 3-4 % of
-    # its radius), and no leaf curls that round.
-    u = (q[mem] - centre) / max(r, 1e-9)
-    spread = float(np.linalg.norm(u.mean(axis=0)))
-    red = _is_red(col, mem)
-    if spread > (0.6 if red or rms < FRUIT_CAP_RMS * r else 0.35):
-        return None
-    return centre, r
-
-
-def _is_red(col: dict, mem: np.ndarray) -> bool:
-    """Whether the points ``mem`` are ripe-fruit red: their median redness (``col``, :func:`colour_features`) over RED."""
-    return float(np.median(col["redness"][mem])) > RED
-
-
-def _halves(q: np.ndarray, mem: np.ndarray, iterations: int = 10) -> list[np.ndarray]:
-    """``mem`` (indices into ``q``) in two by 2-means, started across the points' longest axis."""
-    pts = q[mem]
-    centre = pts.mean(axis=0)
-    _, _, vt = np.linalg.svd(pts - centre, full_matrices=False)
-    side = (pts - centre) @ vt[0] > 0
-    for _ in range(iterations):
-        if side.all() or not side.any():
-            return []
-        a, b = pts[side].mean(axis=0), pts[~side].mean(axis=0)
-        new = np.linalg.norm(pts - a, axis=1) < np.linalg.norm(pts - b, axis=1)
-        if (new == side).all():
-            break
-        side = new
-    return [mem[side], mem[~side]] if side.any() and not side.all() else []
