@@ -199,8 +199,7 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
     # 4. fruit
     fruit_id = find_fruits(q, qc, stem, tree, vox, options)
     is_fruit = fruit_id > 0
-    n_reg = int(region.max()) + 1 if (region >= 0).any() else 0
-    truss, carries = trusses(q, region, is_fruit, tree)
+    truss, carries = trusses(q, region, is_fruit, tree)  # per region, at least one
     leafy = (region >= 0) & ~truss[np.maximum(region, 0)] & ~is_fruit
     floating = _floaters(q, region, np.unique(region[leafy]), vox, options)
     soil = _soil(q, qc, region, np.unique(region[leafy]))
@@ -216,7 +215,7 @@ def segment_plant(points, colors=None, options: SegmentOptions = SegmentOptions(
     # number leaves by insertion height
     leaf_regions = np.unique(region[leafy])
     order = leaf_regions[np.argsort(insert_h[leaf_regions], kind="stable")]
-    new_id = np.zeros(max(n_reg, 1), dtype=np.int32)
+    new_id = np.zeros(len(truss), dtype=np.int32)
     new_id[order] = np.arange(1, len(order) + 1)
     label[leafy] = int(Organ.LEAF)
     instance[leafy] = new_id[region[leafy]]
@@ -393,12 +392,13 @@ def _stubs_and_patches(points: np.ndarray, region: np.ndarray, first_detached: i
         return out
     tree, joined_region = cKDTree(points[joined]), region[joined]
     for d in detached:
-        dist, j = tree.query(points[region == d], distance_upper_bound=PATCH_GAP)
+        patch = region == d
+        dist, j = tree.query(points[patch], distance_upper_bound=PATCH_GAP)
         near = np.isfinite(dist)
         if near.any():
             stub = joined_region[j[near][np.argmin(dist[near])]]
             if size[stub] < stub_points:
-                out[region == d] = stub
+                out[patch] = stub
     return out
 
 
